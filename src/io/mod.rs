@@ -1,1 +1,106 @@
-//! placeholder until the module lands
+//! Streaming MCAP I/O.
+//!
+//! Nothing here holds a whole file in memory: the forward reader
+//! ([`McapReader`]) feeds an [`mcap::sans_io::LinearReader`] from a
+//! [`std::fs::File`] in bounded reads and decompresses chunk by chunk; indexed
+//! reading ([`IndexedMessages`], forward or reverse log-time order, topic and
+//! time filters) seeks to the chunks it needs; the summary ([`read_summary`])
+//! is read from the footer backwards.
+//!
+//! The writer ([`McapWriter`]) writes zstd chunks with message indexes,
+//! statistics, summary offsets and CRCs into a temporary file beside the
+//! output and renames it into place only in [`McapWriter::finish`]. The same
+//! sequence of writes always gives a byte-identical file.
+//!
+//! [`copy_all`] / [`copy_all_with`] stream every channel, schema, metadata
+//! record, attachment and message of an input unchanged into a writer.
+
+pub mod copy;
+pub mod reader;
+pub mod writer;
+
+#[cfg(test)]
+mod tests;
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use anyhow::Context as _;
+
+pub use copy::{CopyStats, copy_all, copy_all_with};
+pub use reader::{
+    AttachmentIndexInfo, IndexedMessages, McapReader, MetadataIndexInfo, Order, Summary,
+    read_metadata, read_summary,
+};
+pub use writer::{ChannelId, Compression, McapWriter, WriterOptions, ensure_distinct};
+
+/// An MCAP schema record.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SchemaInfo {
+    pub id: u16,
+    pub name: String,
+    pub encoding: String,
+    pub data: Arc<[u8]>,
+}
+
+/// An MCAP channel record, with its schema resolved (`None` when the channel
+/// has schema id 0).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ChannelInfo {
+    pub id: u16,
+    pub topic: String,
+    pub message_encoding: String,
+    pub metadata: BTreeMap<String, String>,
+    pub schema: Option<Arc<SchemaInfo>>,
+}
+
+/// One message with its channel, times and undecoded bytes.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RawMessage {
+    pub channel: Arc<ChannelInfo>,
+    pub sequence: u32,
+    pub log_time_ns: u64,
+    pub publish_time_ns: u64,
+    pub data: Vec<u8>,
+}
+
+impl RawMessage {
+    /// Decodes the protobuf payload. The error names the topic and the time.
+    pub fn decode<M: prost::Message + Default>(&self) -> anyhow::Result<M> {
+        M::decode(self.data.as_slice()).with_context(|| {
+            format!(
+                "topic {} at t={} ns: cannot decode the message as {}",
+                self.channel.topic,
+                self.log_time_ns,
+                std::any::type_name::<M>()
+            )
+        })
+    }
+
+    /// The topic of the message's channel.
+    pub fn topic(&self) -> &str {
+        &self.channel.topic
+    }
+}
+
+/// A record of the data section, as the forward reader yields it.
+///
+/// Schema and channel records are yielded once, when first seen; repeats (in
+/// later chunks or the summary) are not yielded again.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Record {
+    Schema(Arc<SchemaInfo>),
+    Channel(Arc<ChannelInfo>),
+    Message(RawMessage),
+    Metadata {
+        name: String,
+        metadata: BTreeMap<String, String>,
+    },
+    Attachment {
+        log_time_ns: u64,
+        create_time_ns: u64,
+        name: String,
+        media_type: String,
+        data: Vec<u8>,
+    },
+}

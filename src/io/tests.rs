@@ -1,0 +1,615 @@
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use prost::Message as _;
+
+use super::*;
+use crate::msg::{ImuSample, NavState, Vector3};
+use foxglove::messages::Log;
+
+fn nav(t: u64) -> NavState {
+    NavState {
+        timestamp_ns: t,
+        latitude_deg: 52.0 + t as f64 * 1e-12,
+        longitude_deg: 4.0,
+        height_m: -1.5,
+        distance_m: t as f64 * 1e-9,
+        velocity_enu: Some(Vector3 {
+            x: 1.0,
+            y: 0.5,
+            z: 0.0,
+        }),
+        ..Default::default()
+    }
+}
+
+fn imu(t: u64) -> ImuSample {
+    ImuSample {
+        timestamp_ns: t,
+        interval_ns: 5_000_000,
+        delta_angle: Some(Vector3 {
+            x: 1e-5,
+            y: -2e-5,
+            z: (t % 7) as f64 * 1e-6,
+        }),
+        delta_velocity: Some(Vector3 {
+            x: 0.01,
+            y: 0.0,
+            z: 0.049,
+        }),
+        temperature_c: 21.5,
+    }
+}
+
+fn log(t: u64) -> Log {
+    Log {
+        message: format!("event at {t}"),
+        name: "pignav".into(),
+        ..Default::default()
+    }
+}
+
+fn run_meta() -> BTreeMap<String, String> {
+    [
+        ("odometer.meters_per_tick", "0.003"),
+        ("odometer.wheels", "3"),
+        ("imu.rate_hz", "200"),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v.to_string()))
+    .collect()
+}
+
+/// Writes /imu every 5 ms, /nav/smoothed every 100 ms (offset 1 ns so times
+/// are distinct), /nav/events every second; a metadata record and an
+/// attachment in between.
+fn write_sample(path: &Path, n_imu: u64, opts: WriterOptions) -> anyhow::Result<()> {
+    let mut w = McapWriter::create_with(path, opts)?;
+    let imu_ch = w.channel::<ImuSample>("/imu")?;
+    let nav_ch = w.channel::<NavState>("/nav/smoothed")?;
+    let log_ch = w.channel::<Log>("/nav/events")?;
+    w.write_metadata("pignav.run", &run_meta())?;
+    for i in 0..n_imu {
+        let t = 1_000_000_000 + i * 5_000_000;
+        w.write(&imu_ch, t, &imu(t))?;
+        if i % 20 == 0 {
+            w.write(&nav_ch, t + 1, &nav(t + 1))?;
+        }
+        if i % 200 == 0 {
+            w.write(&log_ch, t + 2, &log(t + 2))?;
+        }
+        if i == n_imu / 2 {
+            w.write_attachment(t, 42, "calibration.json", "application/json", b"{\"k\":1}")?;
+        }
+    }
+    w.finish()
+}
+
+fn small_chunks() -> WriterOptions {
+    WriterOptions {
+        chunk_size: 8 << 10,
+        ..Default::default()
+    }
+}
+
+fn all_records(path: &Path) -> anyhow::Result<Vec<Record>> {
+    let mut r = McapReader::open(path)?;
+    let mut out = Vec::new();
+    while let Some(rec) = r.next_record()? {
+        out.push(rec);
+    }
+    Ok(out)
+}
+
+fn forward_messages(path: &Path) -> Vec<RawMessage> {
+    McapReader::open(path)
+        .unwrap()
+        .collect::<anyhow::Result<Vec<_>>>()
+        .unwrap()
+}
+
+fn indexed(
+    path: &Path,
+    topics: &[&str],
+    range: Option<(u64, u64)>,
+    order: Order,
+) -> Vec<RawMessage> {
+    IndexedMessages::open(path, topics, range, order)
+        .unwrap()
+        .collect::<anyhow::Result<Vec<_>>>()
+        .unwrap()
+}
+
+fn tmpdir() -> tempfile::TempDir {
+    tempfile::tempdir().unwrap()
+}
+
+#[test]
+fn roundtrip_forward_summary_metadata() {
+    let dir = tmpdir();
+    let path = dir.path().join("run.mcap");
+    {
+        let mut w = McapWriter::create(&path).unwrap();
+        let nav_ch = w.channel::<NavState>("/nav/smoothed").unwrap();
+        let log_ch = w.channel::<Log>("/nav/events").unwrap();
+        // Same type and topic again: same channel; same schema for another topic.
+        assert_eq!(w.channel::<NavState>("/nav/smoothed").unwrap(), nav_ch);
+        let fwd_ch = w.channel::<NavState>("/nav/forward").unwrap();
+        w.write_metadata("pignav.run", &run_meta()).unwrap();
+        w.write(&nav_ch, 100, &nav(100)).unwrap();
+        w.write(&log_ch, 150, &log(150)).unwrap();
+        w.write(&fwd_ch, 160, &nav(160)).unwrap();
+        w.write_attachment(5, 6, "notes.txt", "text/plain", b"hello")
+            .unwrap();
+        w.write(&nav_ch, 200, &nav(200)).unwrap();
+        w.finish().unwrap();
+    }
+    let recs = all_records(&path).unwrap();
+    let kinds: Vec<&str> = recs
+        .iter()
+        .map(|r| match r {
+            Record::Schema(_) => "S",
+            Record::Channel(_) => "C",
+            Record::Message(_) => "M",
+            Record::Metadata { .. } => "D",
+            Record::Attachment { .. } => "A",
+        })
+        .collect();
+    // NavState schema, 2 NavState channels share it; Log has its own schema.
+    assert_eq!(kinds.iter().filter(|k| **k == "S").count(), 2);
+    assert_eq!(kinds.iter().filter(|k| **k == "C").count(), 3);
+    let msgs: Vec<&RawMessage> = recs
+        .iter()
+        .filter_map(|r| match r {
+            Record::Message(m) => Some(m),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(msgs.len(), 4);
+    assert_eq!(msgs[0].topic(), "/nav/smoothed");
+    assert_eq!(msgs[0].data, nav(100).encode_to_vec());
+    assert_eq!(msgs[0].decode::<NavState>().unwrap(), nav(100));
+    assert_eq!(msgs[1].decode::<Log>().unwrap(), log(150));
+    assert_eq!(msgs[2].topic(), "/nav/forward");
+    assert_eq!(msgs[3].log_time_ns, 200);
+    assert_eq!(msgs[3].sequence, 1, "sequence counts per channel");
+    for m in &msgs {
+        assert_eq!(m.log_time_ns, m.publish_time_ns);
+        let s = m.channel.schema.as_ref().unwrap();
+        assert_eq!(s.encoding, "protobuf");
+        assert_eq!(m.channel.message_encoding, "protobuf");
+    }
+    assert_eq!(
+        msgs[0].channel.schema.as_ref().unwrap().name,
+        "pignav.v1.NavState"
+    );
+    assert_eq!(
+        msgs[1].channel.schema.as_ref().unwrap().name,
+        "foxglove.Log"
+    );
+    // Order: metadata before the first message, attachment between 160 and 200.
+    let pos = |k: &str| kinds.iter().position(|x| *x == k).unwrap();
+    assert!(pos("D") < pos("M"));
+    assert!(
+        matches!(&recs[recs.len() - 2], Record::Attachment { name, data, .. } if name == "notes.txt" && data == b"hello")
+    );
+    assert!(
+        recs.iter()
+            .any(|r| matches!(r, Record::Metadata { name, metadata } if name == "pignav.run" && *metadata == run_meta()))
+    );
+
+    let s = read_summary(&path).unwrap();
+    assert!(s.has_statistics);
+    assert_eq!(s.message_count, 4);
+    assert_eq!(s.message_count_by_topic["/nav/smoothed"], 2);
+    assert_eq!(s.message_count_by_topic["/nav/events"], 1);
+    assert_eq!(s.message_count_by_topic["/nav/forward"], 1);
+    assert_eq!(s.message_start_time_ns, 100);
+    assert_eq!(s.message_end_time_ns, 200);
+    assert!(s.chunk_count >= 1);
+    assert_eq!(s.channels.len(), 3);
+    assert_eq!(s.schemas.len(), 2);
+    assert_eq!(s.metadata_indexes.len(), 1);
+    assert_eq!(s.attachment_indexes.len(), 1);
+    assert_eq!(s.attachment_indexes[0].name, "notes.txt");
+    assert_eq!(s.attachment_indexes[0].data_size, 5);
+    assert_eq!(s.channels_on("/nav/events").count(), 1);
+
+    assert_eq!(
+        read_metadata(&path, "pignav.run").unwrap(),
+        Some(run_meta())
+    );
+    assert_eq!(read_metadata(&path, "nope").unwrap(), None);
+
+    // The header library string is fixed.
+    let bytes = std::fs::read(&path).unwrap();
+    let lib = format!("pignav {}", env!("CARGO_PKG_VERSION"));
+    assert!(bytes.windows(lib.len()).any(|w| w == lib.as_bytes()));
+}
+
+#[test]
+fn reverse_and_ranges_over_many_chunks() {
+    let dir = tmpdir();
+    let path = dir.path().join("many.mcap");
+    write_sample(&path, 6000, small_chunks()).unwrap();
+    let s = read_summary(&path).unwrap();
+    assert!(s.chunk_count >= 10, "{} chunks", s.chunk_count);
+    let fwd = forward_messages(&path);
+    assert_eq!(fwd.len() as u64, s.message_count);
+    assert_eq!(fwd.len(), 6000 + 300 + 30);
+    assert!(fwd.windows(2).all(|w| w[0].log_time_ns < w[1].log_time_ns));
+
+    let ifwd = indexed(&path, &[], None, Order::Forward);
+    assert_eq!(ifwd, fwd);
+    let mut rev = indexed(&path, &[], None, Order::Reverse);
+    rev.reverse();
+    assert_eq!(rev, fwd);
+
+    // [start, end) on both orders.
+    let (start, end) = (fwd[1234].log_time_ns, fwd[4321].log_time_ns);
+    let expect: Vec<_> = fwd
+        .iter()
+        .filter(|m| m.log_time_ns >= start && m.log_time_ns < end)
+        .cloned()
+        .collect();
+    assert_eq!(expect.len(), 4321 - 1234);
+    assert_eq!(
+        indexed(&path, &[], Some((start, end)), Order::Forward),
+        expect
+    );
+    let mut r = indexed(&path, &[], Some((start, end)), Order::Reverse);
+    r.reverse();
+    assert_eq!(r, expect);
+    assert!(indexed(&path, &[], Some((start, start)), Order::Forward).is_empty());
+    assert!(IndexedMessages::open(&path, &[], Some((end, start)), Order::Forward).is_err());
+
+    // Topic filters.
+    let nav_fwd: Vec<_> = fwd
+        .iter()
+        .filter(|m| m.topic() == "/nav/smoothed")
+        .cloned()
+        .collect();
+    assert_eq!(nav_fwd.len(), 300);
+    let mut nav_rev = indexed(&path, &["/nav/smoothed"], None, Order::Reverse);
+    nav_rev.reverse();
+    assert_eq!(nav_rev, nav_fwd);
+    let two = indexed(
+        &path,
+        &["/nav/smoothed", "/nav/events"],
+        Some((start, end)),
+        Order::Forward,
+    );
+    let expect2: Vec<_> = expect
+        .iter()
+        .filter(|m| m.topic() != "/imu")
+        .cloned()
+        .collect();
+    assert_eq!(two, expect2);
+    assert!(indexed(&path, &["/no/such/topic"], None, Order::Reverse).is_empty());
+}
+
+#[test]
+fn equal_times_reverse_is_exact_reversal() {
+    let dir = tmpdir();
+    let path = dir.path().join("eq.mcap");
+    let mut w = McapWriter::create_with(&path, small_chunks()).unwrap();
+    let a = w.channel::<ImuSample>("/imu").unwrap();
+    let b = w.channel::<NavState>("/nav/smoothed").unwrap();
+    for i in 0..3000u64 {
+        let t = i / 10; // ten messages per time stamp, spanning chunk edges
+        w.write(&a, t, &imu(i)).unwrap();
+        w.write(&b, t, &nav(i)).unwrap();
+    }
+    w.finish().unwrap();
+    let fwd = indexed(&path, &[], None, Order::Forward);
+    assert_eq!(fwd, forward_messages(&path));
+    let mut rev = indexed(&path, &[], None, Order::Reverse);
+    rev.reverse();
+    assert_eq!(rev, fwd);
+}
+
+#[test]
+fn copy_all_is_unchanged_and_deterministic() {
+    let dir = tmpdir();
+    let input = dir.path().join("in.mcap");
+    write_sample(&input, 3000, small_chunks()).unwrap();
+    let input_bytes = std::fs::read(&input).unwrap();
+
+    let copy_to = |name: &str| -> PathBuf {
+        let out = dir.path().join(name);
+        let mut w = McapWriter::create_with(&out, small_chunks()).unwrap();
+        let stats = copy_all(&input, &mut w).unwrap();
+        assert_eq!(stats.messages, 3000 + 150 + 15);
+        assert_eq!(stats.channels, 3);
+        assert_eq!(stats.schemas, 3);
+        assert_eq!(stats.metadata, 1);
+        assert_eq!(stats.attachments, 1);
+        w.finish().unwrap();
+        out
+    };
+    let out1 = copy_to("out1.mcap");
+    let out2 = copy_to("out2.mcap");
+    assert_eq!(
+        std::fs::read(&input).unwrap(),
+        input_bytes,
+        "input untouched"
+    );
+    assert_eq!(
+        std::fs::read(&out1).unwrap(),
+        std::fs::read(&out2).unwrap(),
+        "same writes, same bytes"
+    );
+    // Decoded records are identical, ids included (kept when free).
+    assert_eq!(all_records(&out1).unwrap(), all_records(&input).unwrap());
+    let (si, so) = (read_summary(&input).unwrap(), read_summary(&out1).unwrap());
+    assert_eq!(si.channels, so.channels);
+    assert_eq!(si.message_count_by_topic, so.message_count_by_topic);
+    assert_eq!(
+        read_metadata(&out1, "pignav.run").unwrap(),
+        Some(run_meta())
+    );
+
+    // Writing the same content twice from scratch is byte-identical too.
+    let a = dir.path().join("a.mcap");
+    let b = dir.path().join("b.mcap");
+    write_sample(&a, 500, WriterOptions::default()).unwrap();
+    write_sample(&b, 500, WriterOptions::default()).unwrap();
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+
+    // Copy with extra channels added afterwards, as `process` does.
+    let out3 = dir.path().join("out3.mcap");
+    let mut w = McapWriter::create(&out3).unwrap();
+    let mut seen = 0u64;
+    copy_all_with(&input, &mut w, |m| {
+        seen += 1;
+        assert!(!m.data.is_empty());
+        Ok(())
+    })
+    .unwrap();
+    let fix = w.channel::<NavState>("/nav/forward").unwrap();
+    assert!(!si.channels.contains_key(&fix.0) || si.channels[&fix.0].topic == "/nav/forward");
+    w.write(&fix, 1, &nav(1)).unwrap();
+    w.finish().unwrap();
+    assert_eq!(seen, 3165);
+    let s3 = read_summary(&out3).unwrap();
+    assert_eq!(s3.message_count, 3166);
+    assert_eq!(s3.schemas.len(), 3, "NavState schema reused");
+
+    // The callback can stop the copy; the error names topic and time.
+    let out4 = dir.path().join("out4.mcap");
+    let mut w = McapWriter::create(&out4).unwrap();
+    let err = copy_all_with(&input, &mut w, |m| {
+        if m.topic() == "/nav/events" && m.log_time_ns > 2_000_000_000 {
+            anyhow::bail!("stop here")
+        }
+        Ok(())
+    })
+    .unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(
+        msg.contains("in.mcap")
+            && msg.contains("/nav/events")
+            && msg.contains("t=")
+            && msg.contains("stop here"),
+        "{msg}"
+    );
+    drop(w);
+    assert!(!out4.exists());
+}
+
+#[test]
+fn temp_file_and_rename() {
+    let dir = tmpdir();
+    let path = dir.path().join("out.mcap");
+    let w = McapWriter::create(&path).unwrap();
+    let tmp = w.temp_path().to_path_buf();
+    assert_eq!(tmp.parent(), path.parent());
+    assert!(tmp.exists());
+    assert!(!path.exists());
+    drop(w);
+    assert!(!tmp.exists(), "temp removed on drop");
+    assert!(!path.exists());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+
+    let mut w = McapWriter::create(&path).unwrap();
+    let ch = w.channel::<NavState>("/nav/smoothed").unwrap();
+    w.write(&ch, 1, &nav(1)).unwrap();
+    assert!(!path.exists(), "final path absent before finish");
+    w.finish().unwrap();
+    assert!(path.exists());
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, vec![std::ffi::OsString::from("out.mcap")]);
+}
+
+#[test]
+fn ensure_distinct_paths() {
+    let dir = tmpdir();
+    let a = dir.path().join("a.mcap");
+    std::fs::write(&a, b"x").unwrap();
+    let sub = dir.path().join("sub");
+    std::fs::create_dir(&sub).unwrap();
+    let same = sub.join("..").join(".").join("a.mcap");
+    assert!(ensure_distinct(&a, &same).is_err());
+    let link = dir.path().join("link.mcap");
+    std::os::unix::fs::symlink(&a, &link).unwrap();
+    assert!(ensure_distinct(&a, &link).is_err());
+    let hard = dir.path().join("hard.mcap");
+    std::fs::hard_link(&a, &hard).unwrap();
+    assert!(ensure_distinct(&hard, &a).is_err());
+    assert!(ensure_distinct(&a, &dir.path().join("b.mcap")).is_ok());
+    assert!(ensure_distinct(&a, &sub.join("a.mcap")).is_ok());
+    assert!(ensure_distinct(&dir.path().join("missing.mcap"), &a).is_err());
+}
+
+fn expect_err(r: anyhow::Result<impl std::fmt::Debug>, needles: &[&str]) -> String {
+    let e = format!("{:#}", r.expect_err("expected an error"));
+    eprintln!("error: {e}");
+    for n in needles {
+        assert!(e.contains(n), "{n:?} not in: {e}");
+    }
+    e
+}
+
+#[test]
+fn malformed_inputs_are_errors() {
+    let dir = tmpdir();
+    let missing = dir.path().join("missing.mcap");
+    expect_err(McapReader::open(&missing).map(|_| ()), &["missing.mcap"]);
+    expect_err(read_summary(&missing), &["missing.mcap"]);
+    expect_err(
+        IndexedMessages::open(&missing, &[], None, Order::Forward).map(|_| ()),
+        &["missing.mcap"],
+    );
+
+    let empty = dir.path().join("empty.mcap");
+    std::fs::write(&empty, b"").unwrap();
+    expect_err(all_records(&empty), &["empty.mcap", "not an MCAP file"]);
+    expect_err(read_summary(&empty), &["empty.mcap"]);
+    expect_err(read_metadata(&empty, "x"), &["empty.mcap"]);
+
+    let random = dir.path().join("random.mcap");
+    let mut x = 0x1234_5678_9abc_def0u64;
+    let bytes: Vec<u8> = (0..100_000)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x as u8
+        })
+        .collect();
+    std::fs::write(&random, &bytes).unwrap();
+    expect_err(all_records(&random), &["random.mcap", "not an MCAP file"]);
+    expect_err(read_summary(&random), &["random.mcap"]);
+    // Random bytes behind a valid magic.
+    let mut with_magic = mcap::MAGIC.to_vec();
+    with_magic.extend_from_slice(&bytes);
+    std::fs::write(&random, &with_magic).unwrap();
+    expect_err(all_records(&random), &["random.mcap"]);
+    expect_err(read_summary(&random), &["random.mcap"]);
+}
+
+#[test]
+fn truncated_file_yields_complete_chunks_then_error() {
+    let dir = tmpdir();
+    let full = dir.path().join("full.mcap");
+    write_sample(&full, 6000, small_chunks()).unwrap();
+    let summary = read_summary(&full).unwrap();
+    let bytes = std::fs::read(&full).unwrap();
+    let all = forward_messages(&full);
+    let cut = bytes.len() / 2;
+    let chunks = &summary.inner.chunk_indexes;
+    // Chunks entirely before the cut; our chunks are written in time order.
+    let complete_end = chunks
+        .iter()
+        .filter(|c| c.chunk_start_offset + c.chunk_length <= cut as u64)
+        .map(|c| c.message_end_time)
+        .max()
+        .unwrap();
+    let expect = all.iter().filter(|m| m.log_time_ns <= complete_end).count();
+    assert!(expect > 100 && expect < all.len());
+
+    let trunc = dir.path().join("trunc.mcap");
+    std::fs::write(&trunc, &bytes[..cut]).unwrap();
+    let mut r = McapReader::open(&trunc).unwrap();
+    let mut got = Vec::new();
+    let err = loop {
+        match r.next_message() {
+            Ok(Some(m)) => got.push(m),
+            Ok(None) => panic!("truncated file read to the end"),
+            Err(e) => break format!("{e:#}"),
+        }
+    };
+    assert_eq!(got.len(), expect);
+    assert_eq!(got[..], all[..expect]);
+    eprintln!("error: {err}");
+    assert!(
+        err.contains("trunc.mcap") && err.contains("truncated") && err.contains("t="),
+        "{err}"
+    );
+    // Later calls keep failing instead of pretending the file ended.
+    assert!(r.next_message().is_err());
+    expect_err(read_summary(&trunc), &["trunc.mcap", "truncated"]);
+    expect_err(
+        IndexedMessages::open(&trunc, &[], None, Order::Reverse).map(|_| ()),
+        &["trunc.mcap"],
+    );
+}
+
+#[test]
+fn corrupted_chunk_is_detected() {
+    let dir = tmpdir();
+    let full = dir.path().join("full.mcap");
+    write_sample(&full, 2000, small_chunks()).unwrap();
+    let summary = read_summary(&full).unwrap();
+    let mut bytes = std::fs::read(&full).unwrap();
+    let c = &summary.inner.chunk_indexes[3];
+    let at = (c.compressed_data_offset().unwrap() + c.compressed_size / 2) as usize;
+    bytes[at] ^= 0x40;
+    let bad = dir.path().join("bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    expect_err(all_records(&bad), &["bad.mcap"]);
+    // The indexed reader does not check chunk CRCs, but a flipped byte in
+    // zstd data still fails decompression or yields different bytes.
+    let r: anyhow::Result<Vec<_>> = IndexedMessages::open(&bad, &[], None, Order::Reverse)
+        .unwrap()
+        .collect();
+    if let Ok(msgs) = r {
+        let mut msgs = msgs;
+        msgs.reverse();
+        assert_ne!(msgs, forward_messages(&full));
+    }
+}
+
+/// Cuts and byte flips anywhere never panic.
+#[test]
+fn no_panic_on_damage_anywhere() {
+    let dir = tmpdir();
+    let full = dir.path().join("full.mcap");
+    write_sample(
+        &full,
+        300,
+        WriterOptions {
+            chunk_size: 2 << 10,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let bytes = std::fs::read(&full).unwrap();
+    let p = dir.path().join("d.mcap");
+    let exercise = |data: &[u8]| {
+        std::fs::write(&p, data).unwrap();
+        let _ = all_records(&p);
+        let _ = read_summary(&p);
+        let _ = read_metadata(&p, "pignav.run");
+        if let Ok(it) = IndexedMessages::open(&p, &[], None, Order::Reverse) {
+            let _: Vec<_> = it.collect();
+        }
+    };
+    for cut in (0..bytes.len()).step_by(101) {
+        exercise(&bytes[..cut]);
+    }
+    for at in (0..bytes.len()).step_by(89) {
+        let mut b = bytes.clone();
+        b[at] ^= 0xff;
+        exercise(&b);
+    }
+}
+
+/// Writes a sample for `tools/mcap_check.py`:
+/// `PIGNAV_IO_SAMPLE=/tmp/s.mcap cargo test --lib io::tests::write_check_sample -- --ignored`
+#[test]
+#[ignore]
+fn write_check_sample() {
+    let path = std::env::var_os("PIGNAV_IO_SAMPLE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("target/io-check-sample.mcap")
+        });
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    write_sample(&path, 20_000, small_chunks()).unwrap();
+}

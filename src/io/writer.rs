@@ -1,0 +1,482 @@
+//! Writing MCAP files: zstd chunks, message indexes, statistics, summary
+//! offsets and CRCs, into a temporary file renamed into place on `finish`.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs::{File, OpenOptions};
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use anyhow::{Context as _, anyhow, bail};
+use mcap::records::{MessageHeader, Metadata};
+
+use super::{ChannelInfo, RawMessage, SchemaInfo};
+
+/// Chunk compression.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Compression {
+    None,
+    Zstd,
+    Lz4,
+}
+
+/// Options of [`McapWriter::create_with`].
+#[derive(Clone, Debug)]
+pub struct WriterOptions {
+    /// Target uncompressed chunk size in bytes (a chunk is closed once it
+    /// grows past this).
+    pub chunk_size: u64,
+    pub compression: Compression,
+    /// Compression level; 0 = the library default (zstd 3).
+    pub compression_level: u32,
+    /// zstd worker threads; 0 = compress on the calling thread. Output bytes
+    /// do not depend on this for a given value, but keep it fixed for
+    /// byte-identical files across machines.
+    pub compression_threads: u32,
+    /// MCAP header `profile`.
+    pub profile: String,
+    /// MCAP header `library`; fixed so output never depends on the mcap
+    /// crate version.
+    pub library: String,
+}
+
+impl Default for WriterOptions {
+    fn default() -> Self {
+        Self {
+            chunk_size: 4 << 20,
+            compression: Compression::Zstd,
+            compression_level: 0,
+            compression_threads: 0,
+            profile: String::new(),
+            library: format!("pignav {}", env!("CARGO_PKG_VERSION")),
+        }
+    }
+}
+
+/// A channel registered in a [`McapWriter`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct ChannelId(pub u16);
+
+struct ChannelEntry {
+    topic: String,
+    schema_id: u16,
+    message_encoding: String,
+    metadata: BTreeMap<String, String>,
+    next_sequence: u32,
+}
+
+static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// The temp file beside `path`: `.NAME.tmp-<pid>-<n>`.
+fn temp_path_for(path: &Path) -> anyhow::Result<PathBuf> {
+    let name = path
+        .file_name()
+        .ok_or_else(|| anyhow!("{}: not a file path", path.display()))?;
+    let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+    let tmp_name = format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id());
+    Ok(path.with_file_name(tmp_name))
+}
+
+/// Errors if `input` and `output` name the same file (after resolving
+/// symlinks, `.`/`..`, and hard links), so an input is never overwritten.
+/// `input` must exist; `output` need not.
+pub fn ensure_distinct(input: &Path, output: &Path) -> anyhow::Result<()> {
+    let inp = input
+        .canonicalize()
+        .with_context(|| format!("{}: cannot resolve the input path", input.display()))?;
+    let out = match output.canonicalize() {
+        Ok(p) => p,
+        Err(_) => {
+            // Output does not exist (yet): resolve its directory.
+            let name = output
+                .file_name()
+                .ok_or_else(|| anyhow!("{}: not a file path", output.display()))?;
+            let parent = match output.parent() {
+                Some(p) if !p.as_os_str().is_empty() => p,
+                _ => Path::new("."),
+            };
+            parent
+                .canonicalize()
+                .with_context(|| {
+                    format!("{}: cannot resolve the output directory", output.display())
+                })?
+                .join(name)
+        }
+    };
+    let same = inp == out || {
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::MetadataExt;
+            match (std::fs::metadata(&inp), std::fs::metadata(&out)) {
+                (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+                _ => false,
+            }
+        }
+        #[cfg(not(unix))]
+        false
+    };
+    if same {
+        bail!(
+            "{}: the output is the input file {}; refusing to overwrite it",
+            output.display(),
+            input.display()
+        );
+    }
+    Ok(())
+}
+
+type Inner = mcap::Writer<BufWriter<File>>;
+
+/// Writes an MCAP file. Output goes to a temporary file in the same
+/// directory, renamed to the final name only in [`McapWriter::finish`];
+/// dropped without `finish`, the temporary file is removed.
+pub struct McapWriter {
+    path: PathBuf,
+    tmp_path: PathBuf,
+    inner: Option<Inner>,
+    schemas: BTreeMap<u16, Arc<SchemaInfo>>,
+    channels: BTreeMap<u16, ChannelEntry>,
+    buf: Vec<u8>,
+    finished: bool,
+}
+
+impl McapWriter {
+    pub fn create(path: &Path) -> anyhow::Result<Self> {
+        Self::create_with(path, WriterOptions::default())
+    }
+
+    pub fn create_with(path: &Path, opts: WriterOptions) -> anyhow::Result<Self> {
+        let tmp_path = temp_path_for(path)?;
+        let file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp_path)
+            .with_context(|| {
+                format!(
+                    "{}: cannot create the temporary output file {}",
+                    path.display(),
+                    tmp_path.display()
+                )
+            })?;
+        let compression = match opts.compression {
+            Compression::None => None,
+            Compression::Zstd => Some(mcap::Compression::Zstd),
+            Compression::Lz4 => Some(mcap::Compression::Lz4),
+        };
+        let wo = mcap::WriteOptions::new()
+            .compression(compression)
+            .compression_level(opts.compression_level)
+            .compression_threads(opts.compression_threads)
+            .chunk_size(Some(opts.chunk_size.max(1)))
+            .profile(opts.profile)
+            .library(opts.library);
+        let inner = match wo.create(BufWriter::with_capacity(1 << 16, file)) {
+            Ok(w) => w,
+            Err(e) => {
+                let _ = std::fs::remove_file(&tmp_path);
+                return Err(anyhow!(
+                    "{}: cannot start the MCAP file: {e}",
+                    path.display()
+                ));
+            }
+        };
+        Ok(Self {
+            path: path.to_path_buf(),
+            tmp_path,
+            inner: Some(inner),
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            buf: Vec::new(),
+            finished: false,
+        })
+    }
+
+    /// The final path (which exists only after `finish`).
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The temporary file being written.
+    pub fn temp_path(&self) -> &Path {
+        &self.tmp_path
+    }
+
+    fn inner(&mut self) -> anyhow::Result<&mut Inner> {
+        self.inner
+            .as_mut()
+            .ok_or_else(|| anyhow!("{}: the writer is already finished", self.path.display()))
+    }
+
+    /// Registers a schema, reusing an identical one (name, encoding, data).
+    /// Keeps `preferred_id` when it is free.
+    fn add_schema(
+        &mut self,
+        name: &str,
+        encoding: &str,
+        data: &[u8],
+        preferred_id: Option<u16>,
+    ) -> anyhow::Result<u16> {
+        if let Some((&id, _)) = self
+            .schemas
+            .iter()
+            .find(|(_, s)| s.name == name && s.encoding == encoding && *s.data == *data)
+        {
+            return Ok(id);
+        }
+        let id = match preferred_id {
+            Some(id) if id != 0 && !self.schemas.contains_key(&id) => id,
+            _ => (1..=u16::MAX)
+                .find(|id| !self.schemas.contains_key(id))
+                .ok_or_else(|| anyhow!("{}: too many schemas", self.path.display()))?,
+        };
+        let path = self.path.display().to_string();
+        self.inner()?
+            .add_schema_with_id(id, name, encoding, data)
+            .map_err(|e| anyhow!("{path}: cannot write schema {name}: {e}"))?;
+        self.schemas.insert(
+            id,
+            Arc::new(SchemaInfo {
+                id,
+                name: name.to_string(),
+                encoding: encoding.to_string(),
+                data: Arc::from(data),
+            }),
+        );
+        Ok(id)
+    }
+
+    /// Registers a channel. Reuses `preferred_id` if it already holds exactly
+    /// this channel, else keeps `preferred_id` if free, else reuses an
+    /// identical channel, else takes the lowest free id.
+    fn add_channel(
+        &mut self,
+        schema_id: u16,
+        topic: &str,
+        message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
+        preferred_id: Option<u16>,
+    ) -> anyhow::Result<ChannelId> {
+        let same = |c: &ChannelEntry| {
+            c.topic == topic
+                && c.schema_id == schema_id
+                && c.message_encoding == message_encoding
+                && c.metadata == *metadata
+        };
+        let id = match preferred_id {
+            Some(id) if self.channels.get(&id).is_some_and(same) => return Ok(ChannelId(id)),
+            Some(id) if !self.channels.contains_key(&id) => id,
+            _ => {
+                if let Some((&id, _)) = self.channels.iter().find(|(_, c)| same(c)) {
+                    return Ok(ChannelId(id));
+                }
+                let used: BTreeSet<u16> = self.channels.keys().copied().collect();
+                (1..=u16::MAX)
+                    .chain(std::iter::once(0))
+                    .find(|id| !used.contains(id))
+                    .ok_or_else(|| anyhow!("{}: too many channels", self.path.display()))?
+            }
+        };
+        let path = self.path.display().to_string();
+        self.inner()?
+            .add_channel_with_id(id, schema_id, topic, message_encoding, metadata)
+            .map_err(|e| anyhow!("{path}: cannot write the channel of topic {topic}: {e}"))?;
+        self.channels.insert(
+            id,
+            ChannelEntry {
+                topic: topic.to_string(),
+                schema_id,
+                message_encoding: message_encoding.to_string(),
+                metadata: metadata.clone(),
+                next_sequence: 0,
+            },
+        );
+        Ok(ChannelId(id))
+    }
+
+    /// Registers the schema of `M` (deduplicated by name and data) and a
+    /// channel on `topic` with message encoding `protobuf`. Calling it again
+    /// with the same type and topic returns the same channel.
+    pub fn channel<M: crate::msg::Schema>(&mut self, topic: &str) -> anyhow::Result<ChannelId> {
+        let def = M::schema();
+        let schema_id = self.add_schema(&def.name, def.encoding, &def.data, None)?;
+        self.add_channel(schema_id, topic, "protobuf", &BTreeMap::new(), None)
+    }
+
+    /// Copies a schema unchanged (keeping its id when free).
+    pub fn add_raw_schema(&mut self, s: &SchemaInfo) -> anyhow::Result<u16> {
+        self.add_schema(&s.name, &s.encoding, &s.data, Some(s.id))
+    }
+
+    /// Copies a channel and its schema unchanged: topic, encodings, metadata,
+    /// schema name/encoding/data. Ids are kept when free.
+    pub fn add_raw_channel(&mut self, ch: &ChannelInfo) -> anyhow::Result<ChannelId> {
+        let schema_id = match &ch.schema {
+            Some(s) => self.add_raw_schema(s)?,
+            None => 0,
+        };
+        self.add_channel(
+            schema_id,
+            &ch.topic,
+            &ch.message_encoding,
+            &ch.metadata,
+            Some(ch.id),
+        )
+    }
+
+    fn write_inner(
+        &mut self,
+        ch: ChannelId,
+        header_of: impl FnOnce(&mut ChannelEntry) -> MessageHeader,
+        data: Option<&[u8]>,
+    ) -> anyhow::Result<()> {
+        let Some(entry) = self.channels.get_mut(&ch.0) else {
+            bail!(
+                "{}: channel id {} was never registered",
+                self.path.display(),
+                ch.0
+            );
+        };
+        let header = header_of(entry);
+        let data = data.unwrap_or(&self.buf);
+        let Some(inner) = self.inner.as_mut() else {
+            bail!("{}: the writer is already finished", self.path.display());
+        };
+        inner.write_to_known_channel(&header, data).map_err(|e| {
+            anyhow!(
+                "{}: topic {} at t={} ns: cannot write the message: {e}",
+                self.path.display(),
+                entry.topic,
+                header.log_time
+            )
+        })
+    }
+
+    /// Writes `msg` with log_time = publish_time = `time_ns`; sequence counts
+    /// per channel from 0.
+    pub fn write<M: prost::Message>(
+        &mut self,
+        ch: &ChannelId,
+        time_ns: u64,
+        msg: &M,
+    ) -> anyhow::Result<()> {
+        self.buf.clear();
+        msg.encode(&mut self.buf)
+            .map_err(|e| anyhow!("{}: cannot encode a message: {e}", self.path.display()))?;
+        self.write_inner(
+            *ch,
+            |entry| {
+                let sequence = entry.next_sequence;
+                entry.next_sequence = entry.next_sequence.wrapping_add(1);
+                MessageHeader {
+                    channel_id: ch.0,
+                    sequence,
+                    log_time: time_ns,
+                    publish_time: time_ns,
+                }
+            },
+            None,
+        )
+    }
+
+    /// Writes a message unchanged (times, sequence, bytes) on `ch`.
+    pub fn write_raw(&mut self, ch: &ChannelId, msg: &RawMessage) -> anyhow::Result<()> {
+        self.write_inner(
+            *ch,
+            |_| MessageHeader {
+                channel_id: ch.0,
+                sequence: msg.sequence,
+                log_time: msg.log_time_ns,
+                publish_time: msg.publish_time_ns,
+            },
+            Some(&msg.data),
+        )
+    }
+
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> anyhow::Result<()> {
+        let path = self.path.display().to_string();
+        self.inner()?
+            .write_metadata(&Metadata {
+                name: name.to_string(),
+                metadata: metadata.clone(),
+            })
+            .map_err(|e| anyhow!("{path}: cannot write metadata {name:?}: {e}"))
+    }
+
+    pub fn write_attachment(
+        &mut self,
+        log_time_ns: u64,
+        create_time_ns: u64,
+        name: &str,
+        media_type: &str,
+        data: &[u8],
+    ) -> anyhow::Result<()> {
+        let path = self.path.display().to_string();
+        self.inner()?
+            .attach(&mcap::Attachment {
+                log_time: log_time_ns,
+                create_time: create_time_ns,
+                name: name.to_string(),
+                media_type: media_type.to_string(),
+                data: std::borrow::Cow::Borrowed(data),
+            })
+            .map_err(|e| anyhow!("{path}: cannot write attachment {name:?}: {e}"))
+    }
+
+    /// Writes the summary, flushes, fsyncs and renames the temporary file to
+    /// the final name.
+    pub fn finish(mut self) -> anyhow::Result<()> {
+        let path = self.path.clone();
+        let p = path.display();
+        let mut inner = self
+            .inner
+            .take()
+            .ok_or_else(|| anyhow!("{p}: already finished"))?;
+        inner
+            .finish()
+            .map_err(|e| anyhow!("{p}: cannot write the summary: {e}"))?;
+        let file = inner
+            .into_inner()
+            .into_inner()
+            .map_err(|e| anyhow!("{p}: cannot flush the output: {}", e.error()))?;
+        file.sync_all()
+            .with_context(|| format!("{p}: cannot sync the output"))?;
+        drop(file);
+        std::fs::rename(&self.tmp_path, &self.path).with_context(|| {
+            format!(
+                "{p}: cannot rename the temporary file {} into place",
+                self.tmp_path.display()
+            )
+        })?;
+        self.finished = true;
+        // Make the rename durable (best effort).
+        if let Some(dir) = self.path.parent() {
+            let dir = if dir.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                dir
+            };
+            if let Ok(d) = File::open(dir) {
+                let _ = d.sync_all();
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for McapWriter {
+    fn drop(&mut self) {
+        if self.finished {
+            return;
+        }
+        if let Some(inner) = self.inner.take() {
+            // into_inner skips writing the summary; the file is discarded.
+            drop(inner.into_inner());
+        }
+        let _ = std::fs::remove_file(&self.tmp_path);
+    }
+}
