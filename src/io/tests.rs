@@ -1,5 +1,6 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use prost::Message as _;
 
@@ -598,7 +599,7 @@ fn no_panic_on_damage_anywhere() {
     }
 }
 
-/// Writes a sample for `tools/mcap_check.py`:
+/// Writes a sample (and a copy of it) for `tools/mcap_check.py`:
 /// `PIGNAV_IO_SAMPLE=/tmp/s.mcap cargo test --lib io::tests::write_check_sample -- --ignored`
 #[test]
 #[ignore]
@@ -612,4 +613,164 @@ fn write_check_sample() {
         std::fs::create_dir_all(d).unwrap();
     }
     write_sample(&path, 20_000, small_chunks()).unwrap();
+    // And a copy of it with an extra channel, as `process` writes.
+    let copy = path.with_extension("copy.mcap");
+    let mut w = McapWriter::create(&copy).unwrap();
+    copy_all(&path, &mut w).unwrap();
+    let ch = w.channel::<NavState>("/nav/forward").unwrap();
+    w.write(&ch, 5, &nav(5)).unwrap();
+    w.finish().unwrap();
+}
+
+fn vm_hwm_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    s.lines()
+        .find(|l| l.starts_with("VmHWM:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
+/// Peak RSS stays bounded while writing, reading forward, reading in reverse
+/// and copying a large file (default ~500 MB; `PIGNAV_IO_BIG_MSGS` sets the
+/// message count). Run alone so the process high-water mark is this test's:
+/// `cargo test --lib io::tests::big_file_bounded_memory -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn big_file_bounded_memory() {
+    let n: u64 = std::env::var("PIGNAV_IO_BIG_MSGS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2_000_000);
+    let dir = tmpdir();
+    let path = dir.path().join("big.mcap");
+    let start_kib = vm_hwm_kib().unwrap_or(0);
+    let channel = Arc::new(ChannelInfo {
+        id: 1,
+        topic: "/imu".into(),
+        message_encoding: "protobuf".into(),
+        metadata: BTreeMap::new(),
+        schema: Some(Arc::new(SchemaInfo {
+            id: 1,
+            name: "pignav.v1.ImuSample".into(),
+            encoding: "protobuf".into(),
+            data: Arc::from(crate::msg::PIGNAV_DESCRIPTOR_SET),
+        })),
+    });
+    let mut x = 0x9e37_79b9_7f4a_7c15u64;
+    let t0 = std::time::Instant::now();
+    {
+        let mut w = McapWriter::create(&path).unwrap();
+        let ch = w.add_raw_channel(&channel).unwrap();
+        let mut msg = RawMessage {
+            channel: channel.clone(),
+            sequence: 0,
+            log_time_ns: 0,
+            publish_time_ns: 0,
+            data: vec![0; 200],
+        };
+        for i in 0..n {
+            // Incompressible payload, so the file is as large as it looks.
+            for b in msg.data.chunks_mut(8) {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                b.copy_from_slice(&x.to_le_bytes()[..b.len()]);
+            }
+            msg.sequence = i as u32;
+            msg.log_time_ns = i * 1000;
+            msg.publish_time_ns = i * 1000;
+            w.write_raw(&ch, &msg).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let size = std::fs::metadata(&path).unwrap().len();
+    let after_write = vm_hwm_kib().unwrap_or(0);
+    let t1 = std::time::Instant::now();
+    let mut count = 0u64;
+    let mut last = None;
+    for m in McapReader::open(&path).unwrap() {
+        let m = m.unwrap();
+        assert!(last.is_none_or(|t| t < m.log_time_ns));
+        last = Some(m.log_time_ns);
+        count += 1;
+    }
+    assert_eq!(count, n);
+    let after_fwd = vm_hwm_kib().unwrap_or(0);
+    let t2 = std::time::Instant::now();
+    let mut count = 0u64;
+    let mut last = None;
+    for m in IndexedMessages::open(&path, &[], None, Order::Reverse).unwrap() {
+        let m = m.unwrap();
+        assert!(last.is_none_or(|t| t > m.log_time_ns));
+        last = Some(m.log_time_ns);
+        count += 1;
+    }
+    assert_eq!(count, n);
+    let after_rev = vm_hwm_kib().unwrap_or(0);
+    let t3 = std::time::Instant::now();
+    let out = dir.path().join("copy.mcap");
+    let mut w = McapWriter::create(&out).unwrap();
+    assert_eq!(copy_all(&path, &mut w).unwrap().messages, n);
+    w.finish().unwrap();
+    let after_copy = vm_hwm_kib().unwrap_or(0);
+    let t4 = std::time::Instant::now();
+    eprintln!(
+        "big file: {n} messages, {} MB; peak RSS KiB: start {start_kib}, after write {after_write}, \
+         forward {after_fwd}, reverse {after_rev}, copy {after_copy}; seconds: write {:.1}, \
+         forward {:.1}, reverse {:.1}, copy {:.1}",
+        size >> 20,
+        (t1 - t0).as_secs_f64(),
+        (t2 - t1).as_secs_f64(),
+        (t3 - t2).as_secs_f64(),
+        (t4 - t3).as_secs_f64()
+    );
+    assert!(
+        after_copy < start_kib + 100 * 1024,
+        "peak RSS grew by {} KiB",
+        after_copy - start_kib
+    );
+}
+
+/// Channels registered before the copy take the low ids; copied channels
+/// and schemas get other ids but identical content.
+#[test]
+fn copy_after_own_channels_remaps_ids() {
+    let dir = tmpdir();
+    let input = dir.path().join("in.mcap");
+    write_sample(&input, 1000, small_chunks()).unwrap();
+    let out = dir.path().join("out.mcap");
+    let mut w = McapWriter::create(&out).unwrap();
+    let own = w.channel::<Log>("/own").unwrap(); // schema 1, channel 1: taken
+    let stats = copy_all(&input, &mut w).unwrap();
+    assert!(stats.channel_map.values().all(|c| *c != own));
+    w.write(&own, 7, &log(7)).unwrap();
+    w.finish().unwrap();
+
+    let strip = |m: &RawMessage| {
+        let c = &m.channel;
+        let s = c.schema.as_ref().unwrap();
+        (
+            c.topic.clone(),
+            c.message_encoding.clone(),
+            s.name.clone(),
+            s.data.clone(),
+            m.sequence,
+            m.log_time_ns,
+            m.publish_time_ns,
+            m.data.clone(),
+        )
+    };
+    let a: Vec<_> = forward_messages(&input).iter().map(strip).collect();
+    let b: Vec<_> = forward_messages(&out)
+        .iter()
+        .filter(|m| m.topic() != "/own")
+        .map(strip)
+        .collect();
+    assert_eq!(a, b);
+    let s = read_summary(&out).unwrap();
+    assert_eq!(s.message_count_by_topic["/own"], 1);
+    // The Log schema is shared between /own and the copied /nav/events.
+    assert_eq!(s.schemas.len(), 3);
 }
