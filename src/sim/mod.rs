@@ -74,12 +74,28 @@ use vib::Vibration;
 /// Most wheels supported.
 pub const MAX_WHEELS: usize = 8;
 
+/// During vibration pieces are cut so that ω_max h ≤ this and use GAUSS8
+/// (error constant ≈ 2e-23 (ω h)^16: < 1e-20 relative).
+const VIB_STEP_RAD: f64 = 1.0;
+
 /// 4-node Gauss–Legendre on [-1, 1] (Abramowitz & Stegun 25.4.29).
 const GAUSS4: [(f64, f64); 4] = [
     (-0.861_136_311_594_052_6, 0.347_854_845_137_453_9),
     (-0.339_981_043_584_856_3, 0.652_145_154_862_546_1),
     (0.339_981_043_584_856_3, 0.652_145_154_862_546_1),
     (0.861_136_311_594_052_6, 0.347_854_845_137_453_9),
+];
+
+/// 8-node Gauss–Legendre on [-1, 1] (Abramowitz & Stegun 25.4.29).
+const GAUSS8: [(f64, f64); 8] = [
+    (-0.960_289_856_497_536_3, 0.101_228_536_290_376_3),
+    (-0.796_666_477_413_626_7, 0.222_381_034_453_374_5),
+    (-0.525_532_409_916_329, 0.313_706_645_877_887_3),
+    (-0.183_434_642_495_649_8, 0.362_683_783_378_362),
+    (0.183_434_642_495_649_8, 0.362_683_783_378_362),
+    (0.525_532_409_916_329, 0.313_706_645_877_887_3),
+    (0.796_666_477_413_626_7, 0.222_381_034_453_374_5),
+    (0.960_289_856_497_536_3, 0.101_228_536_290_376_3),
 ];
 
 /// Simulation configuration; `Default` gives the project's reference run.
@@ -342,6 +358,29 @@ fn tangent(psi: f64, theta: f64) -> Vector3<f64> {
     Vector3::new(sh * cp, ch * cp, sp)
 }
 
+/// A time as base + small offset (s); evaluations sharing a base see exactly
+/// spaced times.
+#[derive(Clone, Copy, Debug)]
+struct Tm {
+    base: f64,
+    off: f64,
+}
+
+impl Tm {
+    #[cfg(test)]
+    fn at(t_s: f64) -> Self {
+        Self {
+            base: t_s,
+            off: 0.0,
+        }
+    }
+}
+
+/// Exact interval length in s between two ns instants.
+fn dt_s(t0_ns: u64, t1_ns: u64) -> f64 {
+    (t1_ns as i128 - t0_ns as i128) as f64 * 1e-9
+}
+
 fn ns_to_s(t: u64) -> f64 {
     t as f64 * 1e-9
 }
@@ -590,7 +629,7 @@ impl Simulator {
             fill_i: 0,
             finished: false,
         };
-        sim.fill_markers(0.0, 0.0);
+        sim.fill_markers(0, 0);
         Ok(sim)
     }
 
@@ -718,8 +757,8 @@ impl Simulator {
         let t0_ns = self.t_cur_ns;
         let t1_ns = t0_ns + self.imu_period_ns;
         let (t0, t1) = (ns_to_s(t0_ns), ns_to_s(t1_ns));
-        let (st1, dth, dv) = self.integrate(t0, &self.state, t1);
-        self.fill_markers(t0, t1);
+        let (st1, dth, dv) = self.integrate(t0, &self.state, dt_s(t0_ns, t1_ns));
+        self.fill_markers(t0_ns, t1_ns);
         self.state = st1;
         self.t_cur_ns = t1_ns;
         self.imu_k += 1;
@@ -736,16 +775,18 @@ impl Simulator {
 
     /// True positions of markers whose true pass time lies in (t0, t1]
     /// (or at 0 for the launch start), from the state at t0.
-    fn fill_markers(&mut self, t0: f64, t1: f64) {
+    fn fill_markers(&mut self, t0_ns: u64, t1_ns: u64) {
         while let Some(&i) = self.fill_order.get(self.fill_i) {
-            let tp = ns_to_s(self.drawn.markers[i].true_pass_ns);
-            if tp > t1 {
+            let tp_ns = self.drawn.markers[i].true_pass_ns;
+            if tp_ns > t1_ns {
                 break;
             }
-            let p = if tp <= t0 {
+            let p = if tp_ns <= t0_ns {
                 self.state.pos
             } else {
-                self.integrate(t0, &self.state, tp).0.pos
+                self.integrate(ns_to_s(t0_ns), &self.state, dt_s(t0_ns, tp_ns))
+                    .0
+                    .pos
             };
             let m = &mut self.drawn.markers[i];
             m.true_latitude_deg = Some(p.x.to_degrees());
@@ -760,14 +801,24 @@ impl Simulator {
         if t_ns == self.t_cur_ns {
             self.state
         } else {
-            self.integrate(ns_to_s(self.t_cur_ns), &self.state, ns_to_s(t_ns))
-                .0
+            self.integrate(
+                ns_to_s(self.t_cur_ns),
+                &self.state,
+                dt_s(self.t_cur_ns, t_ns),
+            )
+            .0
         }
     }
 
     fn truth_at(&self, t_ns: u64) -> NavState {
         let st = self.state_at(t_ns);
-        let k = self.kin(ns_to_s(t_ns), &st.pos);
+        let k = self.kin(
+            Tm {
+                base: ns_to_s(self.t_cur_ns),
+                off: dt_s(self.t_cur_ns, t_ns),
+            },
+            &st.pos,
+        );
         let e = if k.vibrating {
             euler_from_dcm(&k.c)
         } else {
@@ -807,30 +858,33 @@ impl Simulator {
     }
 
     /// ENU velocity at t.
-    fn velocity(&self, t: f64) -> Vector3<f64> {
-        let (s, sd, _) = self.speed.eval(t);
-        let mut v = if sd != 0.0 {
-            let (psi, _) = self.route.heading.eval(s);
-            let (theta, _) = self.route.pitch.eval(s);
-            tangent(psi, theta) * sd
+    fn velocity(&self, t: Tm) -> Vector3<f64> {
+        let sa = self.speed.eval_at(t.base, t.off);
+        let mut v = if sa.sd_m_s != 0.0 {
+            let (psi, _) = self.route.heading.eval_at(sa.s0_m, sa.ds_m);
+            let (theta, _) = self.route.pitch.eval_at(sa.s0_m, sa.ds_m);
+            tangent(psi, theta) * sa.sd_m_s
         } else {
             Vector3::zeros()
         };
-        if let Some(va) = self.vib.as_ref().and_then(|vb| vb.eval(t)) {
+        if let Some(va) = self.vib.as_ref().and_then(|vb| vb.eval(t.base, t.off)) {
             v += va.v_m_s;
         }
         v
     }
 
-    /// RK4 step of length τ - a from (a, p0), v(a) = va given (Groves §5.5 style).
-    fn rk4(&self, a: f64, p0: &Vector3<f64>, va: &Vector3<f64>, tau: f64) -> Vector3<f64> {
-        let h = tau - a;
+    /// RK4 step from (a, p0) to τ (same base), v(a) = va given.
+    fn rk4(&self, a: Tm, p0: &Vector3<f64>, va: &Vector3<f64>, tau: Tm) -> Vector3<f64> {
+        let h = tau.off - a.off;
         if h == 0.0 {
             return *p0;
         }
         let rate = |p: &Vector3<f64>, v: &Vector3<f64>| earth::geodetic_rate(&geo(p), v);
         let k1 = rate(p0, va);
-        let vm = self.velocity(a + 0.5 * h);
+        let vm = self.velocity(Tm {
+            base: a.base,
+            off: a.off + 0.5 * h,
+        });
         let k2 = rate(&(p0 + k1 * (0.5 * h)), &vm);
         let k3 = rate(&(p0 + k2 * (0.5 * h)), &vm);
         let vb = self.velocity(tau);
@@ -839,9 +893,10 @@ impl Simulator {
     }
 
     /// Kinematics at time t and position p.
-    fn kin(&self, t: f64, p: &Vector3<f64>) -> Kin {
-        let (s, sd, sdd) = self.speed.eval(t);
-        let g = self.route.eval(s);
+    fn kin(&self, t: Tm, p: &Vector3<f64>) -> Kin {
+        let sa = self.speed.eval_at(t.base, t.off);
+        let (sd, sdd) = (sa.sd_m_s, sa.sdd_m_s2);
+        let g = self.route.eval(sa.s0_m, sa.ds_m);
         let euler = Euler {
             heading_rad: g.psi_rad,
             pitch_rad: g.theta_rad,
@@ -865,7 +920,7 @@ impl Simulator {
         let mut a = x * sdd + (x_psi * g.dpsi_rad_m + x_theta * g.dtheta_rad_m) * (sd * sd);
         let mut c = c_r;
         let mut vibrating = false;
-        if let Some(vb) = self.vib.as_ref().and_then(|vb| vb.eval(t)) {
+        if let Some(vb) = self.vib.as_ref().and_then(|vb| vb.eval(t.base, t.off)) {
             c = c_r * vb.r;
             w_nb_b = vb.r.transpose() * w_nb_b + vb.w_b;
             v += vb.v_m_s;
@@ -891,43 +946,47 @@ impl Simulator {
             v,
             w_ib_b,
             f_b,
-            s_m: s,
+            s_m: sa.s_m(),
             euler,
             vibrating,
             wheel_rate_m_s,
         }
     }
 
-    /// Integrates from (t_a, st) to t_b: returns the state at t_b and the
-    /// true increments ∫ω_ib^b dt, ∫f^b dt over [t_a, t_b].
-    fn integrate(&self, t_a: f64, st: &State, t_b: f64) -> (State, Vector3<f64>, Vector3<f64>) {
-        self.integrate_with(t_a, st, t_b, &GAUSS4, 1)
+    /// Integrates from (t_a, st) over `h_s`: returns the state at t_a + h_s
+    /// and the true increments ∫ω_ib^b dt, ∫f^b dt over the interval.
+    fn integrate(&self, t_a: f64, st: &State, h_s: f64) -> (State, Vector3<f64>, Vector3<f64>) {
+        self.integrate_with(t_a, st, h_s, 1)
     }
 
-    /// As `integrate` with a given rule composed `m` times per smooth piece.
+    /// As `integrate` with the rule (GAUSS4, GAUSS8 in vibration) composed
+    /// `m` times per smooth piece.
+    /// Times are offsets from `t_a` (exact spacing); breakpoints b become
+    /// offsets b - t_a (exact by Sterbenz, they are close to t_a).
     fn integrate_with(
         &self,
         t_a: f64,
         st: &State,
-        t_b: f64,
-        rule: &[(f64, f64)],
+        h_s: f64,
         m: usize,
     ) -> (State, Vector3<f64>, Vector3<f64>) {
         let mut cur = *st;
         let mut dth = Vector3::zeros();
         let mut dv = Vector3::zeros();
         let mut bi = self.breaks_s.partition_point(|&b| b <= t_a);
-        let mut a = t_a;
+        let mut a = 0.0;
         loop {
-            let nb = self.breaks_s.get(bi).copied().filter(|&b| b < t_b);
-            let b = nb.unwrap_or(t_b);
-            let n = match &self.vib {
-                Some(v) if v.overlaps(a, b) => {
-                    ((b - a) * std::f64::consts::TAU * vib::F_MAX_HZ / 0.25).ceil() as usize
-                }
-                _ => 1,
-            }
-            .max(1);
+            let nb = self.breaks_s.get(bi).map(|&b| b - t_a).filter(|&o| o < h_s);
+            let b = nb.unwrap_or(h_s);
+            let (n, rule): (usize, &[(f64, f64)]) = match &self.vib {
+                Some(v) if v.overlaps(t_a + a, t_a + b) => (
+                    ((b - a) * std::f64::consts::TAU * vib::F_MAX_HZ / VIB_STEP_RAD).ceil()
+                        as usize,
+                    &GAUSS8,
+                ),
+                _ => (1, &GAUSS4),
+            };
+            let n = n.max(1);
             for j in 0..n {
                 let pa = a + (b - a) * j as f64 / n as f64;
                 let pb = if j + 1 == n {
@@ -935,7 +994,7 @@ impl Simulator {
                 } else {
                     a + (b - a) * (j + 1) as f64 / n as f64
                 };
-                self.piece(pa, pb, &mut cur, &mut dth, &mut dv, rule, m);
+                self.piece(t_a, pa, pb, &mut cur, &mut dth, &mut dv, rule, m);
             }
             match nb {
                 Some(_) => {
@@ -948,33 +1007,38 @@ impl Simulator {
         (cur, dth, dv)
     }
 
-    /// One smooth piece [a, b]: `rule` composed `m` times for the increments
-    /// and wheels, one RK4 step for the position.
+    /// One smooth piece [base + oa, base + ob]: `rule` composed `m` times for
+    /// the increments and wheels, one RK4 step for the position.
     #[allow(clippy::too_many_arguments)]
     fn piece(
         &self,
-        a: f64,
-        b: f64,
+        base: f64,
+        oa: f64,
+        ob: f64,
         cur: &mut State,
         dth: &mut Vector3<f64>,
         dv: &mut Vector3<f64>,
         rule: &[(f64, f64)],
         m: usize,
     ) {
-        let h = b - a;
+        let h = ob - oa;
         if h <= 0.0 {
             return;
         }
-        let va = self.velocity(a);
+        let ta = Tm { base, off: oa };
+        let va = self.velocity(ta);
         let p0 = cur.pos;
         let n_w = self.cfg.odometer_wheels;
         let mut dw = [0.0; MAX_WHEELS];
         let hs = h / m as f64;
         for j in 0..m {
-            let a_j = a + hs * j as f64;
+            let a_j = oa + hs * j as f64;
             for &(x, w) in rule {
-                let tau = a_j + 0.5 * hs * (1.0 + x);
-                let p = self.rk4(a, &p0, &va, tau);
+                let tau = Tm {
+                    base,
+                    off: a_j + 0.5 * hs * (1.0 + x),
+                };
+                let p = self.rk4(ta, &p0, &va, tau);
                 let k = self.kin(tau, &p);
                 let wh = 0.5 * hs * w;
                 *dth += k.w_ib_b * wh;
@@ -984,9 +1048,11 @@ impl Simulator {
                 }
             }
         }
-        cur.pos = self.rk4(a, &p0, &va, b);
-        let ds = self.speed.eval(b).0 - self.speed.eval(a).0;
-        let s_mid = self.speed.eval(0.5 * (a + b)).0;
+        cur.pos = self.rk4(ta, &p0, &va, Tm { base, off: ob });
+        let sa = self.speed.eval_at(base, oa);
+        let sb = self.speed.eval_at(base, ob);
+        let ds = (sb.s0_m - sa.s0_m) + (sb.ds_m - sa.ds_m);
+        let s_mid = self.speed.eval_at(base, 0.5 * (oa + ob)).s_m();
         let odo = &self.drawn.odometer;
         let stuck = odo
             .stuck

@@ -61,12 +61,17 @@ impl Channel {
 
     /// (angle rad, d angle / ds rad/m).
     pub fn eval(&self, s_m: f64) -> (f64, f64) {
-        let i = self.arcs.partition_point(|a| a.s0_m <= s_m);
+        self.eval_at(s_m, 0.0)
+    }
+
+    /// At chainage s0 + ds, the arc-local coordinate formed as (s0 - arc s0) + ds.
+    pub fn eval_at(&self, s0_m: f64, ds_m: f64) -> (f64, f64) {
+        let i = self.arcs.partition_point(|a| a.s0_m <= s0_m + ds_m);
         if i == 0 {
             return (self.base_rad, 0.0);
         }
         let a = &self.arcs[i - 1];
-        let x = s_m - a.s0_m;
+        let x = (s0_m - a.s0_m) + ds_m;
         let (r, b, k) = (a.ramp_m, a.body_m, a.kappa_rad_m);
         if x >= a.len_m() {
             (a.a1_rad, 0.0)
@@ -108,11 +113,15 @@ pub struct Roll {
 }
 
 impl Roll {
-    pub fn eval(&self, s_m: f64) -> (f64, f64) {
+    pub fn eval(&self, s0_m: f64, ds_m: f64) -> (f64, f64) {
         let k = std::f64::consts::TAU / self.osc_wavelength_m;
-        let (sn, cs) = (k * s_m + self.osc_phase_rad).sin_cos();
+        let (sn, cs) = ((k * s0_m + self.osc_phase_rad).rem_euclid(std::f64::consts::TAU)
+            + k * ds_m)
+            .sin_cos();
         (
-            self.phi0_rad + self.drift_rad_m * s_m + self.osc_amp_rad * sn,
+            (self.phi0_rad + self.drift_rad_m * s0_m)
+                + self.drift_rad_m * ds_m
+                + self.osc_amp_rad * sn,
             self.drift_rad_m + self.osc_amp_rad * k * cs,
         )
     }
@@ -164,10 +173,11 @@ pub struct Route {
 }
 
 impl Route {
-    pub fn eval(&self, s_m: f64) -> Geo {
-        let (psi_rad, dpsi_rad_m) = self.heading.eval(s_m);
-        let (theta_rad, dtheta_rad_m) = self.pitch.eval(s_m);
-        let (phi_rad, dphi_rad_m) = self.roll.eval(s_m);
+    /// Geometry at chainage s0 + ds (see `Channel::eval_at`).
+    pub fn eval(&self, s0_m: f64, ds_m: f64) -> Geo {
+        let (psi_rad, dpsi_rad_m) = self.heading.eval_at(s0_m, ds_m);
+        let (theta_rad, dtheta_rad_m) = self.pitch.eval_at(s0_m, ds_m);
+        let (phi_rad, dphi_rad_m) = self.roll.eval(s0_m, ds_m);
         Geo {
             psi_rad,
             dpsi_rad_m,

@@ -34,6 +34,21 @@ impl SpeedSeg {
     }
 }
 
+/// Speed state; chainage = s0_m + ds_m.
+#[derive(Clone, Copy, Debug)]
+pub struct SpeedAt {
+    pub s0_m: f64,
+    pub ds_m: f64,
+    pub sd_m_s: f64,
+    pub sdd_m_s2: f64,
+}
+
+impl SpeedAt {
+    pub fn s_m(&self) -> f64 {
+        self.s0_m + self.ds_m
+    }
+}
+
 #[derive(Clone, Debug, Default)]
 pub struct SpeedProfile {
     pub segs: Vec<SpeedSeg>,
@@ -71,18 +86,33 @@ impl SpeedProfile {
 
     /// (s m, ṡ m/s, s̈ m/s^2) at time t; constant extrapolation outside.
     pub fn eval(&self, t_s: f64) -> (f64, f64, f64) {
-        let g = self.seg_at(t_s);
-        if t_s >= g.end_s() {
-            return (
-                g.s0_m + g.dist_m() + g.v1_m_s * (t_s - g.end_s()),
-                g.v1_m_s,
-                0.0,
-            );
+        let a = self.eval_at(t_s, 0.0);
+        (a.s0_m + a.ds_m, a.sd_m_s, a.sdd_m_s2)
+    }
+
+    /// As `eval` at time base + off, with the segment-local time formed as
+    /// (base - t0) + off and the chainage returned as segment start + local
+    /// part: all evaluations sharing `base` see exactly spaced times (the
+    /// rounding of base is a common shift), which keeps quadrature exact.
+    pub fn eval_at(&self, base_s: f64, off_s: f64) -> SpeedAt {
+        let g = self.seg_at(base_s + off_s);
+        let x = ((base_s - g.t0_s) + off_s).max(0.0);
+        if x >= g.dur_s {
+            return SpeedAt {
+                s0_m: g.s0_m,
+                ds_m: g.dist_m() + g.v1_m_s * (x - g.dur_s),
+                sd_m_s: g.v1_m_s,
+                sdd_m_s2: 0.0,
+            };
         }
-        let u = ((t_s - g.t0_s) / g.dur_s).max(0.0);
+        let u = x / g.dur_s;
         let dv = g.v1_m_s - g.v0_m_s;
-        let s = g.s0_m + g.dur_s * (g.v0_m_s * u + dv * s5_int(u));
-        (s, g.v0_m_s + dv * s5(u), dv * s5_d(u) / g.dur_s)
+        SpeedAt {
+            s0_m: g.s0_m,
+            ds_m: g.dur_s * (g.v0_m_s * u + dv * s5_int(u)),
+            sd_m_s: g.v0_m_s + dv * s5(u),
+            sdd_m_s2: dv * s5_d(u) / g.dur_s,
+        }
     }
 
     /// First time at which the chainage reaches `s_m` (bisection on the

@@ -182,7 +182,7 @@ fn drawn_errors_have_stated_statistics() {
 
 #[test]
 fn gauss_rule_is_exact_against_composite() {
-    // Composite: the same 4-node rule on 16 sub-intervals (64 nodes) per piece.
+    // Composite: the same rule on 16 sub-intervals (64 nodes) per piece.
     let sim = Simulator::new(&SimConfig {
         seed: 3,
         ..Default::default()
@@ -200,13 +200,17 @@ fn gauss_rule_is_exact_against_composite() {
     }
     // Across curvature ramps and speed knots, and inside the vibration.
     times.extend(sim.breaks_s.iter().take(40).map(|t| t - 0.4 * p));
+    let v0 = sim.cfg.warmup_s;
+    times.extend((0..200).map(|k| v0 + 2.4 * k as f64 + 0.001_3));
+    for f in sim.drawn().route_features.iter().take(12) {
+        let t = sim.speed.time_at(f.start_m).unwrap();
+        times.extend((0..30).map(|k| t + 0.1 * k as f64 - 0.3));
+    }
     let mut worst: f64 = 0.0;
     for t0 in times {
-        let (s4, a4, v4) = sim.integrate_with(t0, &sim.state, t0 + p, &GAUSS4, 1);
-        let (s64, a64, v64) = sim.integrate_with(t0, &sim.state, t0 + p, &GAUSS4, 16);
-        // Absolute floor: node times are absolute f64 seconds (ulp 4.5e-13 s
-        // at t ≈ 2300 s), a node-placement jitter of order ulp |ω'| h.
-        let ea = (a4 - a64).norm() / (a64.norm() + 1e-3 * p);
+        let (s4, a4, v4) = sim.integrate_with(t0, &sim.state, p, 1);
+        let (s64, a64, v64) = sim.integrate_with(t0, &sim.state, p, 16);
+        let ea = (a4 - a64).norm() / a64.norm();
         let ev = (v4 - v64).norm() / v64.norm();
         worst = worst.max(ea).max(ev);
         assert!(ea < 1e-12 && ev < 1e-12, "t {t0}: {ea:e} {ev:e}");
@@ -232,8 +236,8 @@ fn body_rate_matches_attitude_derivative() {
     let p = sim.state.pos;
     for t in times {
         let h = 1e-5;
-        let k = sim.kin(t, &p);
-        let dc = (sim.kin(t + h, &p).c - sim.kin(t - h, &p).c) / (2.0 * h);
+        let k = sim.kin(Tm::at(t), &p);
+        let dc = (sim.kin(Tm::at(t + h), &p).c - sim.kin(Tm::at(t - h), &p).c) / (2.0 * h);
         let pos = geo(&p);
         let w_in =
             earth::earth_rate_enu_rad_s(pos.lat_rad) + earth::transport_rate_enu_rad_s(&pos, &k.v);
@@ -241,7 +245,7 @@ fn body_rate_matches_attitude_derivative() {
         let err = (dc - k.c * w.cross_matrix()).norm();
         assert!(err < 1e-7, "t {t}: {err:e}");
         // Velocity derivative equals the kinematic acceleration used in f^n.
-        let dv = (sim.velocity(t + h) - sim.velocity(t - h)) / (2.0 * h);
+        let dv = (sim.velocity(Tm::at(t + h)) - sim.velocity(Tm::at(t - h))) / (2.0 * h);
         let g = earth::gravity_enu_m_s2(pos.lat_rad, pos.height_m);
         let w_ie = earth::earth_rate_enu_rad_s(pos.lat_rad);
         let w_en = earth::transport_rate_enu_rad_s(&pos, &k.v);
@@ -280,12 +284,12 @@ fn strapdown_attitude_follows_truth_through_a_bend() {
     let mut poss = vec![st.pos];
     for k in 0..n {
         let a = t_start + k as f64 * h;
-        let (nx, dth, _) = sim.integrate(a, &cur, a + h);
+        let (nx, dth, _) = sim.integrate(a, &cur, h);
         rates.push(dth / h);
         cur = nx;
         poss.push(cur.pos);
     }
-    let mut c = sim.kin(t_start, &st.pos).c;
+    let mut c = sim.kin(Tm::at(t_start), &st.pos).c;
     let mut max_err: f64 = 0.0;
     for k in 1..n - 1 {
         // Quadratic ω(τ) on [k-1, k+2]·h whose interval means are rates[k-1..=k+1].
@@ -301,11 +305,11 @@ fn strapdown_attitude_follows_truth_through_a_bend() {
             let frac = (tau + 0.5 * h) / h;
             let p = poss[k] * (1.0 - frac) + poss[k + 1] * frac;
             let pos = geo(&p);
-            let v = sim.velocity(t);
+            let v = sim.velocity(Tm::at(t));
             earth::earth_rate_enu_rad_s(pos.lat_rad) + earth::transport_rate_enu_rad_s(&pos, &v)
         };
         if k == 1 {
-            c = sim.kin(t_start + h, &poss[1]).c;
+            c = sim.kin(Tm::at(t_start + h), &poss[1]).c;
         }
         let der =
             |c: &Matrix3<f64>, tau: f64| c * w_b(tau).cross_matrix() - w_in(tau).cross_matrix() * c;
@@ -315,7 +319,9 @@ fn strapdown_attitude_follows_truth_through_a_bend() {
         let k3 = der(&(c + k2 * (0.5 * hh)), t0 + 0.5 * hh);
         let k4 = der(&(c + k3 * hh), t0 + hh);
         c += (k1 + (k2 + k3) * 2.0 + k4) * (hh / 6.0);
-        let truth = sim.kin(t_start + (k + 1) as f64 * h, &poss[k + 1]).c;
+        let truth = sim
+            .kin(Tm::at(t_start + (k + 1) as f64 * h), &poss[k + 1])
+            .c;
         let e = c.transpose() * truth;
         let err = Vector3::new(
             e[(2, 1)] - e[(1, 2)],
@@ -512,4 +518,33 @@ fn noisy_run_records_every_drawn_event() {
     assert_eq!(md["odometer.wheels"], "3");
     assert_eq!(md["imu.rate_hz"], "200");
     assert_eq!(md["pipe.outer_diameter_m"], "1.42");
+}
+
+/// Throughput on a 114 km run at 200 Hz (run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn bench_114_km() {
+    let cfg = SimConfig {
+        length_km: 114.0,
+        marker_spacing_m: 2000.0,
+        ..SimConfig::default()
+    };
+    let t = std::time::Instant::now();
+    let mut sim = Simulator::new(&cfg).unwrap();
+    let plan_s = t.elapsed().as_secs_f64();
+    let mut n = 0u64;
+    let mut n_imu = 0u64;
+    while let Some(e) = sim.next_event() {
+        n += 1;
+        if matches!(e, SimEvent::Imu(_)) {
+            n_imu += 1;
+        }
+    }
+    let s = sim.survey().unwrap();
+    println!(
+        "114 km: plan {plan_s:.2} s, {n} events ({n_imu} IMU) in {:.1} s, {} survey points, duration {:.0} s",
+        t.elapsed().as_secs_f64(),
+        s.markers.len(),
+        sim.duration_ns() as f64 * 1e-9
+    );
 }

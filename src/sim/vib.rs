@@ -3,6 +3,8 @@
 //! (ENU), each a sum of sinusoids (5-60 Hz, random phases) times a C2
 //! smootherstep envelope, so the motion is zero outside the window.
 
+use std::f64::consts::TAU;
+
 use nalgebra::{Matrix3, Vector3};
 use serde::Serialize;
 
@@ -97,34 +99,40 @@ impl Vibration {
         b_s > self.start_s && a_s < self.end_s
     }
 
-    /// Envelope (w, w', w'').
-    fn envelope(&self, t: f64) -> (f64, f64, f64) {
+    /// Envelope (w, w', w'') at local time tl = t - start.
+    fn envelope(&self, tl: f64) -> (f64, f64, f64) {
         let r = self.ramp_s;
-        if t < self.start_s + r {
-            let u = (t - self.start_s) / r;
+        let dur = self.end_s - self.start_s;
+        if tl < r {
+            let u = tl / r;
             (s5(u), s5_d(u) / r, s5_dd(u) / (r * r))
-        } else if t > self.end_s - r {
-            let u = (self.end_s - t) / r;
+        } else if tl > dur - r {
+            let u = (dur - tl) / r;
             (s5(u), -s5_d(u) / r, s5_dd(u) / (r * r))
         } else {
             (1.0, 0.0, 0.0)
         }
     }
 
-    pub fn eval(&self, t_s: f64) -> Option<VibAt> {
+    /// At time base + off (local time formed as (base - start) + off).
+    pub fn eval(&self, base_s: f64, off_s: f64) -> Option<VibAt> {
+        let t_s = base_s + off_s;
         if t_s <= self.start_s || t_s >= self.end_s {
             return None;
         }
-        let (w, w1, w2) = self.envelope(t_s);
-        let tl = t_s - self.start_s;
+        // Phases as ((ω (base - start) + φ) mod 2π) + ω off: the rounding of
+        // the large first part is common to all evaluations sharing `base`.
+        let bl = base_s - self.start_s;
+        let tl = bl + off_s;
+        let (w, w1, w2) = self.envelope(tl);
         let mut ang = Vector3::zeros();
         let mut ang_d = Vector3::zeros();
         let (mut d, mut dd, mut ddd) = (Vector3::zeros(), Vector3::zeros(), Vector3::zeros());
         for j in 0..3 {
             let (mut a0, mut a1) = (0.0, 0.0);
             for c in &self.angular[j] {
-                let om = std::f64::consts::TAU * c.freq_hz;
-                let (sn, cs) = (om * tl + c.phase_rad).sin_cos();
+                let om = TAU * c.freq_hz;
+                let (sn, cs) = ((om * bl + c.phase_rad).rem_euclid(TAU) + om * off_s).sin_cos();
                 a0 += c.amplitude / om * sn;
                 a1 += c.amplitude * cs;
             }
@@ -132,8 +140,8 @@ impl Vibration {
             ang_d[j] = w1 * a0 + w * a1;
             let (mut p0, mut p1, mut p2) = (0.0, 0.0, 0.0);
             for c in &self.linear[j] {
-                let om = std::f64::consts::TAU * c.freq_hz;
-                let (sn, cs) = (om * tl + c.phase_rad).sin_cos();
+                let om = TAU * c.freq_hz;
+                let (sn, cs) = ((om * bl + c.phase_rad).rem_euclid(TAU) + om * off_s).sin_cos();
                 p0 -= c.amplitude / (om * om) * sn;
                 p1 -= c.amplitude / om * cs;
                 p2 += c.amplitude * sn;
