@@ -1,49 +1,83 @@
 //! Realistic pig-run simulator: a streaming generator of IMU, odometer and
-//! marker-pass events plus the truth trajectory and the marker survey.
+//! marker-pass events plus the truth trajectory (`/truth/nav`) and the marker
+//! survey. Memory is bounded: only the plan (route arcs, speed segments,
+//! markers, breakpoints) is held; samples are produced one at a time.
 //!
 //! # Frames and conventions
 //! Contract §1: body FLU (x along the pipe), navigation ENU, WGS84 geodetic
 //! position, attitude `C_b^n = dcm_from_euler(ψ, θ, φ)` (`earth::attitude`).
-//! Time is u64 ns from power-on; internally seconds as f64.
+//! Time is u64 ns from power-on (t = 0); the IMU sample k ends at k·period.
+//! Events come in non-decreasing time; ties: IMU, truth, odometer, marker pass.
 //!
 //! # Model
 //! * Route by arc length s (`route`): heading ψ(s) and pitch θ(s) are sums of
-//!   constant-curvature arcs with quintic curvature ramps (curvature C2); roll
-//!   φ(s) drifts (≈1 rev / 2 km) with a small sinusoid. Features: straights,
-//!   field bends (40 D, 2-15°), induction bends (5 D, 30-90°), slopes (±2-8°,
-//!   vertical curves 400 D), an HDD crossing (-12° entry, +8° exit, 1200 D sag
-//!   bends; depth = max(requested, what the radii force)), a U-shaped above-ground
-//!   crossing (3 D elbows to exactly ±90°).
-//! * Speed s(t) (`speed`): quintic smootherstep segments (speed C2) — launch
-//!   rest, ±0.5 m/s variation around the mean, 2-3 stalls then excursions up to
-//!   8 m/s decaying over ~30 s, a final stop and 30 s rest.
+//!   constant-curvature arcs with quintic curvature ramps (≤ 0.75 m, curvature
+//!   C2); roll φ(s) drifts (one revolution per 1.6-2.4 km) plus a 1-4°
+//!   sinusoid. Features, ≥ 40-200 m apart: field bends (40 D, ±2-15°),
+//!   induction bends (5 D, ±30-90°), slopes (±2-8°, vertical curves 400 D), an
+//!   HDD crossing (overbend 40 D to -12°, sag bends 1200 D, +8° exit; depth =
+//!   max(requested 20 m, what the radii force: 38.5 m for D = 1.42 m)), a
+//!   U-shaped above-ground crossing (3 D elbows to exactly ±90°, vertical
+//!   sections 3-6 m, span 10-40 m). Heading starts uniform in [0, 360).
+//! * Speed s(t) (`speed`): quintic smootherstep segments (speed C2) — rest
+//!   in the launch trap (warm-up, vibration, quiet), ±0.5 m/s variation
+//!   around the mean every 20-60 s, 2-3 stalls of 10-120 s (ṡ = 0 exactly)
+//!   each followed by an excursion to 6-8 m/s decaying over 30 s, a 20 s stop
+//!   exactly at the route end and 30 s rest.
 //! * Kinematics: v^n = ṡ x_b(ψ,θ); a^n = s̈ x_b + ṡ²(ψ' ∂x/∂ψ + θ' ∂x/∂θ).
-//!   Body rate relative to ENU from ω_nb^n = -ψ̇ U - θ̇ y0 + φ̇ x (no division by
-//!   cos θ, exact at ±90°): ω_nb^b = (φ̇ - ψ̇ sθ, -θ̇ cφ - ψ̇ cθ sφ, θ̇ sφ - ψ̇ cθ cφ).
-//!   ω_ib^b = ω_nb^b + C_n^b (ω_ie^n + ω_en^n) (Groves eq. 5.34 rearranged);
-//!   f^n = v̇^n + (2 ω_ie^n + ω_en^n) × v^n - g^n (Groves eq. 5.53-5.54), with
-//!   g^n = `earth::gravity_enu_m_s2`; f^b = C_n^b f^n.
-//! * Position: d(lat, lon, h)/dt = `earth::geodetic_rate` (Groves eq. 2.111) by
-//!   RK4 on each smooth piece; the position at any instant inside a piece is the
-//!   RK4 step of that length from the piece start (smooth in t, equal to the
-//!   step end at the end). Every sample interval is cut at all breakpoints of
-//!   the curvature, speed, vibration and odometer laws, so integrands are smooth
-//!   on each piece; during vibration pieces are cut further to ω_max h ≤ 0.25.
-//! * IMU increments: Δθ = ∫ω_ib^b dt and Δv = ∫f^b dt (raw integrals, not
-//!   rotation vectors) by 4-node Gauss–Legendre on each piece; then
-//!   measured = (I + S + M) true + (b + GM + warm-up) Δt + white noise.
-//! * Vibration (`vib`): real small body motion (attitude and displacement,
-//!   5-60 Hz) included in the truth; 0.2 deg/s and 0.3 m/s² rms per axis.
-//! * Odometer: wheels at radius D/2 and body angles 360 i/n about x (measured
-//!   from +y towards +z); wheel path ds (1 - κ_b·r_i), κ_b the body-frame
-//!   curvature vector; counted = (1 + k_i)(rolled - slip); ticks = floor(counted/tick).
-//! * Markers: survey in chainage order with DGPS noise, 2 % blunders, pass
-//!   jitter, one marker never passed.
+//!   Body rate relative to ENU from ω_nb^n = -ψ̇ U - θ̇ y0 + φ̇ x (no division
+//!   by cos θ, exact at ±90°): ω_nb^b = (φ̇ - ψ̇ sθ, -θ̇ cφ - ψ̇ cθ sφ,
+//!   θ̇ sφ - ψ̇ cθ cφ) (checked against Ċ = C[ω×] in the tests);
+//!   ω_ib^b = ω_nb^b + C_n^b (ω_ie^n + ω_en^n) (Groves 2nd ed. §5.4.1);
+//!   f^n = v̇^n + (2 ω_ie^n + ω_en^n) × v^n - g^n (Groves eq. 5.53/5.54, in
+//!   ENU), g^n = `earth::gravity_enu_m_s2`; f^b = C_n^b f^n.
+//! * Position: d(lat, lon, h)/dt = `earth::geodetic_rate` (Groves eq. 2.111)
+//!   by classical RK4 on each smooth piece; the position at any instant inside
+//!   a piece is the RK4 step of that length from the piece start (smooth in t,
+//!   equal to the step end at the end), used for the quadrature nodes, the
+//!   truth, marker positions and odometer samples alike.
+//! * IMU increments: Δθ = ∫ω_ib^b dt, Δv = ∫f^b dt (raw integrals in the
+//!   rotating body frame, not rotation vectors) by 4-node Gauss–Legendre on
+//!   each piece. Sample intervals are cut at every breakpoint of the
+//!   curvature, speed, vibration-envelope and odometer-slip laws, so the
+//!   integrands are analytic on each piece; during vibration pieces are cut to
+//!   ω_max h ≤ 1 and use 8-node Gauss. Times are handled as (interval start,
+//!   exact offset) and chainage as (segment start, local part), with large
+//!   phases reduced mod 2π, so the nodes of one interval are exactly spaced;
+//!   Gauss agrees with a 64-node composite rule to < 1e-12 relative.
+//! * Sensor errors (`errors`): measured = (I + diag(scale) + M) true +
+//!   (bias + Gauss–Markov + warm-up transient) Δt + white noise, σ_Δθ =
+//!   N_arw √Δt, σ_Δv = n √Δt. Class: FOG 0.05 deg/h bias, 0.01 deg/h GM (1 h),
+//!   0.005 deg/√h, 30 ppm, 10"; accelerometers 100 µg, 20 µg GM (30 min),
+//!   20 µg/√Hz, 100 ppm, 20"; warm-up +0.3 deg/h and +100 µg on every axis,
+//!   τ = 5 min (integrated exactly).
+//! * Vibration (`vib`): real small body motion during the gas let-in: attitude
+//!   (z-y-x small angles applied in the body, 0.2 deg/s rms per axis) and ENU
+//!   displacement (0.3 m/s² rms per axis, ~0.1 mm), 6 sinusoids of 5-60 Hz per
+//!   axis with random phases under a C2 envelope; included in the truth (so
+//!   the truth's distance_m stays 0 but its position and attitude vibrate).
+//! * Odometer: wheels at radius D/2, body angles 360 i/n about x measured from
+//!   +y towards +z; wheel path rate ṡ (1 - κ_b·r_i), κ_b = (0, ω_z, -ω_y)/ṡ the
+//!   body-frame curvature vector (the mean of equally spaced wheels is exactly
+//!   s); counted = (1 + k_i)(rolled - slip), frozen while stuck;
+//!   ticks = floor(counted / tick).
+//! * Markers: LS (rest position), LE (launch_trap_m ahead, pass recorded), then
+//!   every spacing ±10 %; 10 % control; survey = truth + DGPS N(0, 0.10 m)
+//!   horizontal, N(0, 0.15 m) vertical (through `geodetic_at_enu`); 2 % of the
+//!   non-launch markers get a 5-50 m horizontal blunder; pass time jitter
+//!   N(0, 0.05 s); exactly one non-launch marker never passed.
+//! * `perfect`: none of the errors, vibration, slips, stuck wheel, DGPS noise,
+//!   blunders or jitter; the never-passed marker stays (recorded).
+//!
+//! Everything drawn is recorded in [`DrawnErrors`]. Random numbers come from
+//! independent sub-streams per purpose (`rng`), so e.g. the marker plan does
+//! not change the gyro noise.
 //!
 //! Not simulated: temperature-dependent sensor errors (the temperature is a
-//! plausible warm-up curve only), g-sensitivity, odometer lever arm and axis
-//! misalignment, the sideways (helical) wheel motion from roll (≈ 1e-6
-//! relative), pipe ovality, weld bumps, data gaps.
+//! plausible warm-up curve only), g-sensitivity, size effects, odometer lever
+//! arm and axis misalignment, the sideways (helical) wheel motion from roll
+//! (≈ 1e-6 relative), pipe ovality, weld bumps, data gaps, clock errors. An
+//! IMU rate that does not divide 1 s into whole ns uses the rounded period.
 
 pub mod errors;
 pub mod rng;
@@ -101,27 +135,39 @@ const GAUSS8: [(f64, f64); 8] = [
 /// Simulation configuration; `Default` gives the project's reference run.
 #[derive(Clone, Debug, Serialize)]
 pub struct SimConfig {
+    /// Route length (chainage of the final stop), km.
     pub length_km: f64,
+    /// Nominal marker spacing (each gap ±10 % uniform), m.
     pub marker_spacing_m: f64,
     pub imu_rate_hz: f64,
     pub odometer_rate_hz: f64,
+    /// Truth NavState rate; the default equals the default IMU rate (set it
+    /// with the IMU rate if you change that one).
     pub truth_rate_hz: f64,
     pub seed: u64,
+    /// No sensor errors at all (see the module docs).
     pub perfect: bool,
+    /// Launch-start position.
     pub start_latitude_deg: f64,
     pub start_longitude_deg: f64,
     pub start_height_m: f64,
+    /// D; bend radii are multiples of it, wheels run at D/2.
     pub pipe_outer_diameter_m: f64,
     pub odometer_wheels: usize,
     pub odometer_meters_per_tick: f64,
     pub mean_speed_m_s: f64,
+    /// Distance LS → LE along the straight trap.
     pub launch_trap_m: f64,
+    /// Launch timeline after power-on: warm-up, vibration (gas let in), quiet.
     pub warmup_s: f64,
     pub vibration_s: f64,
     pub quiet_s: f64,
+    /// Requested HDD depth below the entry level (raised if the radii force more).
     pub hdd_depth_m: f64,
+    /// Vibration levels, rms per axis.
     pub vibration_angular_rms_deg_s: f64,
     pub vibration_accel_rms_m_s2: f64,
+    /// `tool.id` in the run metadata.
     pub tool_id: String,
 }
 

@@ -520,6 +520,114 @@ fn noisy_run_records_every_drawn_event() {
     assert_eq!(md["pipe.outer_diameter_m"], "1.42");
 }
 
+#[test]
+fn planning_is_robust_over_seeds_and_lengths() {
+    use route::FeatureKind as F;
+    for seed in 0..60u64 {
+        for length_km in [0.2, 0.7, 1.0, 3.0, 5.0, 23.0] {
+            let sim = Simulator::new(&SimConfig {
+                length_km,
+                seed,
+                ..Default::default()
+            })
+            .unwrap();
+            let l = sim.route_length_m();
+            assert!((sim.speed.end_s_m() - l).abs() < 1e-6);
+            let feats = &sim.drawn().route_features;
+            assert!(feats.windows(2).all(|w| w[0].end_m < w[1].start_m));
+            assert!(feats.iter().all(|f| f.end_m < l - 50.0));
+            let has = |k: F| feats.iter().any(|f| f.kind == k);
+            if length_km >= 3.0 {
+                assert!(
+                    has(F::HddCrossing) && has(F::UCrossing),
+                    "seed {seed} L {length_km}"
+                );
+            }
+            if length_km >= 5.0 {
+                for k in [F::FieldBend, F::InductionBend, F::Slope] {
+                    assert!(has(k), "seed {seed}: {k:?}");
+                }
+            }
+            // Pitch back to level after every feature.
+            assert_eq!(sim.route.pitch.last_rad(), 0.0);
+            let d = sim.drawn();
+            if length_km >= 1.0 {
+                assert!((2..=3).contains(&d.stalls.len()));
+            }
+            assert!(
+                d.markers
+                    .iter()
+                    .all(|m| m.true_pass_ns <= sim.duration_ns())
+            );
+        }
+    }
+}
+
+#[test]
+fn noisy_odometer_has_scale_slips_and_stuck_wheel() {
+    let cfg = SimConfig {
+        length_km: 1.2,
+        seed: 8,
+        warmup_s: 5.0,
+        vibration_s: 10.0,
+        quiet_s: 5.0,
+        truth_rate_hz: 10.0,
+        ..Default::default()
+    };
+    let mut sim = Simulator::new(&cfg).unwrap();
+    let stuck = sim.drawn().odometer.stuck.clone().unwrap();
+    let mut dist_m = 0.0;
+    let mut last = vec![0i64; 3];
+    let mut at_stuck_start = None;
+    let mut at_stuck_end = None;
+    while let Some(e) = sim.next_event() {
+        match e {
+            SimEvent::Truth(t) => dist_m = t.distance_m,
+            SimEvent::Odometer(o) => {
+                assert!(o.ticks.iter().zip(&last).all(|(a, b)| a >= b));
+                if dist_m > stuck.start_m + 1.0 && at_stuck_start.is_none() {
+                    at_stuck_start = Some(o.ticks.clone());
+                }
+                if dist_m < stuck.end_m - 1.0 {
+                    at_stuck_end = Some(o.ticks.clone());
+                }
+                last = o.ticks;
+            }
+            SimEvent::Imu(m) => {
+                let v = m.delta_velocity.unwrap();
+                assert!(v.x.is_finite() && v.y.is_finite() && v.z.is_finite());
+            }
+            SimEvent::MarkerPass(_) => {}
+        }
+    }
+    let (a, b) = (at_stuck_start.unwrap(), at_stuck_end.unwrap());
+    assert_eq!(a[stuck.wheel], b[stuck.wheel], "stuck wheel must not count");
+    for w in 0..3 {
+        if w != stuck.wheel {
+            assert!(b[w] - a[w] > 50_000, "wheel {w} counts");
+        }
+    }
+    // Final counts: (1 + k)(L - lost) within quantisation and bend terms.
+    let d = sim.drawn();
+    let l = sim.route_length_m();
+    for (w, &t) in last.iter().enumerate() {
+        let mut lost = d
+            .odometer
+            .slips
+            .iter()
+            .filter(|s| s.wheel == w)
+            .map(|s| s.amount_m)
+            .sum::<f64>();
+        if w == stuck.wheel {
+            lost += stuck.end_m - stuck.start_m;
+        }
+        let want = (1.0 + d.odometer.scale[w]) * (l - lost);
+        // Bend terms: ±(D/2) × total turn angle on one wheel (< 0.71 m × a few rad).
+        assert!((t as f64 * 0.003 - want).abs() < 5.0, "wheel {w}");
+    }
+    assert!(sim.survey().is_ok());
+}
+
 /// Throughput on a 114 km run at 200 Hz (run with `--ignored --nocapture`).
 #[test]
 #[ignore]
