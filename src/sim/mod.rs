@@ -286,6 +286,16 @@ pub enum SimEvent {
 }
 
 impl SimEvent {
+    /// Contract topic of the event.
+    pub fn topic(&self) -> &'static str {
+        match self {
+            SimEvent::Imu(_) => "/imu",
+            SimEvent::Odometer(_) => "/odometer",
+            SimEvent::MarkerPass(_) => "/marker_pass",
+            SimEvent::Truth(_) => "/truth/nav",
+        }
+    }
+
     pub fn timestamp_ns(&self) -> u64 {
         match self {
             SimEvent::Imu(m) => m.timestamp_ns,

@@ -237,7 +237,8 @@ fn body_rate_matches_attitude_derivative() {
     for t in times {
         let h = 1e-5;
         let k = sim.kin(Tm::at(t), &p);
-        let dc = (sim.kin(Tm::at(t + h), &p).c - sim.kin(Tm::at(t - h), &p).c) / (2.0 * h);
+        let at = |off: f64| Tm { base: t, off };
+        let dc = (sim.kin(at(h), &p).c - sim.kin(at(-h), &p).c) / (2.0 * h);
         let pos = geo(&p);
         let w_in =
             earth::earth_rate_enu_rad_s(pos.lat_rad) + earth::transport_rate_enu_rad_s(&pos, &k.v);
@@ -245,12 +246,20 @@ fn body_rate_matches_attitude_derivative() {
         let err = (dc - k.c * w.cross_matrix()).norm();
         assert!(err < 1e-7, "t {t}: {err:e}");
         // Velocity derivative equals the kinematic acceleration used in f^n.
-        let dv = (sim.velocity(Tm::at(t + h)) - sim.velocity(Tm::at(t - h))) / (2.0 * h);
+        let hv = 1e-6;
+        let at = |off: f64| Tm { base: t, off };
+        let dv = (sim.velocity(at(hv)) - sim.velocity(at(-hv))) / (2.0 * hv);
         let g = earth::gravity_enu_m_s2(pos.lat_rad, pos.height_m);
         let w_ie = earth::earth_rate_enu_rad_s(pos.lat_rad);
         let w_en = earth::transport_rate_enu_rad_s(&pos, &k.v);
         let f_n = dv + (w_ie * 2.0 + w_en).cross(&k.v) - g;
-        assert!((k.c * k.f_b - f_n).norm() < 1e-5, "t {t}");
+        // Truncation h² |v'''| / 6 < 1e-8 (v''' ≈ 2e4 m/s^4 in the vibration),
+        // rounding 4e-16 · 3 m/s / 2h < 1e-9.
+        assert!(
+            (k.c * k.f_b - f_n).norm() < 1e-7,
+            "t {t}: {:e}",
+            (k.c * k.f_b - f_n).norm()
+        );
     }
 }
 
@@ -626,6 +635,98 @@ fn noisy_odometer_has_scale_slips_and_stuck_wheel() {
         assert!((t as f64 * 0.003 - want).abs() < 5.0, "wheel {w}");
     }
     assert!(sim.survey().is_ok());
+}
+
+#[test]
+fn odd_rates_stream_in_order() {
+    fn assert_send<T: Send>() {}
+    assert_send::<Simulator>();
+    let cfg = SimConfig {
+        length_km: 0.3,
+        seed: 4,
+        imu_rate_hz: 256.0,
+        odometer_rate_hz: 70.0,
+        truth_rate_hz: 30.0,
+        warmup_s: 3.0,
+        vibration_s: 4.0,
+        quiet_s: 3.0,
+        ..Default::default()
+    };
+    let mut sim = Simulator::new(&cfg).unwrap();
+    let mut last = 0;
+    let mut n = [0usize; 4];
+    let mut last_truth: Option<NavState> = None;
+    while let Some(e) = sim.next_event() {
+        assert!(e.timestamp_ns() >= last);
+        last = e.timestamp_ns();
+        let i = match &e {
+            SimEvent::Imu(m) => {
+                assert_eq!(m.interval_ns, 3_906_250);
+                0
+            }
+            SimEvent::Odometer(_) => 1,
+            SimEvent::MarkerPass(_) => 2,
+            SimEvent::Truth(t) => {
+                assert_eq!(t.timestamp_ns % 33_333_333, 0);
+                last_truth = Some(*t);
+                3
+            }
+        };
+        n[i] += 1;
+        assert!(!e.topic().is_empty());
+    }
+    let d = sim.duration_ns();
+    assert_eq!(n[0] as u64, d / 3_906_250);
+    assert_eq!(n[1] as u64, d / 14_285_714 + 1);
+    assert_eq!(n[3] as u64, d / 33_333_333 + 1);
+    let t = last_truth.unwrap();
+    assert!((t.distance_m - 300.0).abs() < 1e-6);
+    assert!(t.velocity_enu.unwrap().x.abs() < 1e-12);
+}
+
+#[test]
+fn vibration_is_small_zero_mean_motion() {
+    let cfg = SimConfig {
+        length_km: 0.3,
+        warmup_s: 2.0,
+        vibration_s: 30.0,
+        quiet_s: 3.0,
+        ..Default::default()
+    };
+    let mut sim = Simulator::new(&cfg).unwrap();
+    let o = Geodetic::from_deg(cfg.start_latitude_deg, cfg.start_longitude_deg, 100.0);
+    let (mut max_d, mut max_att, mut after_d): (f64, f64, f64) = (0.0, 0.0, 0.0);
+    let mut first: Option<NavState> = None;
+    while let Some(e) = sim.next_event() {
+        let SimEvent::Truth(t) = e else { continue };
+        if t.timestamp_ns > 35_000_000_000 {
+            break;
+        }
+        let d = earth::enu_from(
+            &o,
+            &Geodetic::from_deg(t.latitude_deg, t.longitude_deg, t.height_m),
+        )
+        .norm();
+        let f = *first.get_or_insert(t);
+        let att = (t.pitch_deg - f.pitch_deg)
+            .abs()
+            .max((t.roll_deg - f.roll_deg).abs())
+            .max((t.heading_deg - f.heading_deg).abs());
+        assert_eq!(t.distance_m, 0.0);
+        if t.timestamp_ns < 32_000_000_000 {
+            max_d = max_d.max(d);
+            max_att = max_att.max(att);
+        } else {
+            after_d = after_d.max(d);
+            assert!(att < 1e-12);
+        }
+    }
+    // Sub-millimetre displacement, millidegree attitude, back to rest: the
+    // position after is off only by the RK4 truncation on the 60 Hz
+    // components (ω h ≤ 1 per piece: a few nm in total).
+    assert!(max_d > 1e-6 && max_d < 1e-3, "{max_d}");
+    assert!(max_att > 1e-4 && max_att < 0.05, "{max_att}");
+    assert!(after_d < 1e-7, "{after_d}");
 }
 
 /// Throughput on a 114 km run at 200 Hz (run with `--ignored --nocapture`).
