@@ -4,10 +4,14 @@
 //! `calib`); `io` reads and writes MCAP and the survey; `pipeline` wires stages
 //! over bounded channels; `sim` makes realistic synthetic runs; `report`
 //! evaluates against truth.
+pub mod align;
+pub mod cmd;
 pub mod earth;
+pub mod ins;
 pub mod io;
 pub mod markers;
 pub mod msg;
 pub mod pipeline;
+pub mod progress;
 pub mod report;
 pub mod sim;

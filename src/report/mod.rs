@@ -1,1 +1,3 @@
-//! placeholder until the module lands
+//! Reports about a processed run: accuracy against truth (`evaluate`).
+
+pub mod evaluate;

@@ -1,0 +1,4 @@
+//! The work behind each CLI command: file handling and orchestration around
+//! the pure library modules. `main.rs` only parses arguments and maps errors.
+
+pub mod simulate;
