@@ -5,8 +5,8 @@
 
 use nalgebra::Vector3;
 
-use crate::earth::attitude::Euler;
-use crate::earth::{Geodetic, enu_from};
+use crate::earth::attitude::{Euler, dcm_from_euler};
+use crate::earth::{Geodetic, enu_from, gravity_enu_m_s2};
 
 /// Length of the quiet window before departure used for levelling, s.
 pub const QUIET_WINDOW_S: u64 = 600;
@@ -27,9 +27,28 @@ pub fn baseline_heading_rad(start: &Geodetic, end: &Geodetic) -> f64 {
     d.x.atan2(d.y).rem_euclid(std::f64::consts::TAU)
 }
 
-/// The basic alignment's attitude.
-pub fn basic_attitude(mean_specific_force_b: &Vector3<f64>, heading_rad: f64) -> Euler {
-    let (roll_rad, pitch_rad) = level(mean_specific_force_b);
+/// The basic alignment's attitude at rest at `pos` with a known heading.
+/// At rest f^n = −g^n, which leans north by g_N/γ (about 1e-7 rad at 100 m,
+/// Groves eq. 2.140); left out, that tilt alone would drive a Schuler
+/// oscillation of R·1e-7 ≈ 0.6 m. With u = f^n/|f^n| and C^T u = f^b/|f^b|,
+/// C^T e_z = f̂^b − C^T (u − e_z): levelling by fixed-point iteration on that
+/// (|u − e_z| ~ 1e-7, so two passes converge to rounding; we run three).
+pub fn basic_attitude(
+    mean_specific_force_b: &Vector3<f64>,
+    heading_rad: f64,
+    pos: &Geodetic,
+) -> Euler {
+    let u = -gravity_enu_m_s2(pos.lat_rad, pos.height_m).normalize();
+    let f_b = mean_specific_force_b.normalize();
+    let (mut roll_rad, mut pitch_rad) = level(&f_b);
+    for _ in 0..3 {
+        let c = dcm_from_euler(&Euler {
+            heading_rad,
+            pitch_rad,
+            roll_rad,
+        });
+        (roll_rad, pitch_rad) = level(&(f_b - c.transpose() * (u - Vector3::z())));
+    }
     Euler {
         heading_rad,
         pitch_rad,
@@ -93,7 +112,21 @@ impl QuietWindow {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::earth::attitude::dcm_from_euler;
+
+    #[test]
+    fn basic_attitude_is_exact_for_a_perfect_imu_at_rest() {
+        // f^b = C_n^b (−g^n) including the north term: recovered to rounding.
+        let pos = Geodetic::from_deg(52.0, 48.0, 300.0);
+        let e = Euler {
+            heading_rad: 4.0,
+            pitch_rad: 0.02,
+            roll_rad: -1.3,
+        };
+        let f_b = dcm_from_euler(&e).transpose() * -gravity_enu_m_s2(pos.lat_rad, pos.height_m);
+        let a = basic_attitude(&f_b, e.heading_rad, &pos);
+        let c = dcm_from_euler(&a);
+        assert!((c - dcm_from_euler(&e)).norm() < 1e-12, "{a:?}");
+    }
 
     #[test]
     fn levelling_inverts_the_rest_specific_force() {

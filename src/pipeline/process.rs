@@ -6,7 +6,7 @@
 //! record unchanged plus `/nav/smoothed`, `/nav/fix`, `/nav/pose` and the
 //! `pignav.processing` metadata.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
@@ -94,6 +94,12 @@ enum Input {
 }
 
 const BATCH: usize = 1024;
+
+/// The mechanization starts this long before the first odometer tick change:
+/// a wheel rolls up to one tick (3 mm) before it counts, so at the tick the
+/// tool already moves; 10 s earlier it surely stood still (motion from rest
+/// covers 3 mm in well under a second at any plausible acceleration).
+const DEPARTURE_MARGIN_NS: u64 = 10_000_000_000;
 
 /// Reads `/imu` and `/odometer` in log-time order and decodes them.
 struct InputSource {
@@ -185,8 +191,8 @@ enum Phase {
     Trap {
         window: QuietWindow,
         first_ticks: Option<Vec<i64>>,
-        last_rest_ns: u64,
-        since_rest: Vec<ImuIncrement>,
+        /// The samples of the last `DEPARTURE_MARGIN_NS`, not yet in `window`.
+        recent: VecDeque<ImuIncrement>,
     },
     Navigating(Box<Strapdown>),
 }
@@ -212,28 +218,27 @@ fn v3(v: Vector3<f64>) -> msg::Vector3 {
 }
 
 impl FreeInertial {
-    fn start(&mut self, out: &mut Emitter<Vec<NavOut>>) -> Result<()> {
-        let Phase::Trap {
-            window,
-            last_rest_ns,
-            since_rest,
-            ..
-        } = &mut self.phase
-        else {
+    /// Departure seen at `t_move_ns` (first odometer change): level on the window
+    /// ending `DEPARTURE_MARGIN_NS` earlier, while the tool surely stood still,
+    /// and start the mechanization there with zero velocity.
+    fn start(&mut self, t_move_ns: u64, out: &mut Emitter<Vec<NavOut>>) -> Result<()> {
+        let Phase::Trap { window, recent, .. } = &mut self.phase else {
             return Ok(());
         };
-        let t0 = *last_rest_ns;
-        let (mean_f, secs) = window
-            .mean_until(t0)
-            .context("no IMU samples before departure: cannot level")?;
-        let e = basic_attitude(&mean_f, self.heading_rad);
-        let first = since_rest
-            .iter()
-            .position(|s| s.t_ns > t0)
-            .unwrap_or(since_rest.len());
-        let t_start = since_rest
-            .get(first)
-            .map(|s| s.t_ns - (s.dt_s * 1e9).round() as u64)
+        let t0 = t_move_ns.saturating_sub(DEPARTURE_MARGIN_NS);
+        // Samples ending at or before t0 belong to the levelling window.
+        while recent.front().is_some_and(|s| s.t_ns <= t0) {
+            if let Some(s) = recent.pop_front() {
+                window.add(s.t_ns, &s.dv_m_s, s.dt_s);
+            }
+        }
+        let (mean_f, secs) = window.mean_until(t0).with_context(|| {
+            format!("no IMU samples in the {QUIET_WINDOW_S} s before departure at t={t_move_ns} ns: cannot level")
+        })?;
+        let e = basic_attitude(&mean_f, self.heading_rad, &self.launch_start);
+        let t_start = recent
+            .front()
+            .map(|s| s.t_ns.saturating_sub((s.dt_s * 1e9).round() as u64))
             .unwrap_or(t0);
         let report = AlignmentReport {
             window_start_ns: t0.saturating_sub(QUIET_WINDOW_S * 1_000_000_000),
@@ -244,7 +249,7 @@ impl FreeInertial {
             heading_deg: e.heading_rad.to_degrees(),
             heading_source: "launch_start -> launch_end baseline".into(),
         };
-        let pending: Vec<ImuIncrement> = since_rest.drain(first..).collect();
+        let pending: Vec<ImuIncrement> = recent.drain(..).collect();
         let sd = Strapdown::new(NavState {
             t_ns: t_start,
             pos: self.launch_start,
@@ -366,39 +371,28 @@ impl Stage for FreeInertial {
             match (&mut self.phase, input) {
                 (Phase::Navigating(_), Input::Imu(s)) => self.integrate(&s, &mut outs),
                 (Phase::Navigating(_), Input::Odometer { .. }) => {}
-                (
-                    Phase::Trap {
-                        window, since_rest, ..
-                    },
-                    Input::Imu(s),
-                ) => {
-                    window.add(s.t_ns, &s.dv_m_s, s.dt_s);
-                    since_rest.push(s);
+                (Phase::Trap { window, recent, .. }, Input::Imu(s)) => {
+                    let t = s.t_ns;
+                    recent.push_back(s);
+                    while recent
+                        .front()
+                        .is_some_and(|f| f.t_ns + DEPARTURE_MARGIN_NS < t)
+                    {
+                        if let Some(f) = recent.pop_front() {
+                            window.add(f.t_ns, &f.dv_m_s, f.dt_s);
+                        }
+                    }
                 }
-                (
-                    Phase::Trap {
-                        first_ticks,
-                        last_rest_ns,
-                        since_rest,
-                        ..
-                    },
-                    Input::Odometer { t_ns, ticks },
-                ) => match first_ticks {
-                    None => {
-                        *first_ticks = Some(ticks);
-                        *last_rest_ns = t_ns;
-                        since_rest.clear();
+                (Phase::Trap { first_ticks, .. }, Input::Odometer { t_ns, ticks }) => {
+                    match first_ticks {
+                        None => *first_ticks = Some(ticks),
+                        Some(f) if *f == ticks => {}
+                        Some(_) => {
+                            out.emit(std::mem::take(&mut outs))?;
+                            self.start(t_ns, out)?;
+                        }
                     }
-                    Some(f) if *f == ticks => {
-                        *last_rest_ns = t_ns;
-                        // Keep only samples after the latest rest epoch.
-                        since_rest.retain(|s| s.t_ns > t_ns);
-                    }
-                    Some(_) => {
-                        out.emit(std::mem::take(&mut outs))?;
-                        self.start(out)?;
-                    }
-                },
+                }
             }
         }
         if !outs.is_empty() {
@@ -531,8 +525,7 @@ pub fn process(
         phase: Phase::Trap {
             window: QuietWindow::new(),
             first_ticks: None,
-            last_rest_ns: 0,
-            since_rest: Vec::new(),
+            recent: VecDeque::new(),
         },
         launch_start,
         heading_rad: baseline_heading_rad(&launch_start, &launch_end),

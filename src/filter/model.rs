@@ -1,0 +1,387 @@
+//! The error-state model of the integrated solution (mission brief,
+//! "Estimation problem"): SINS position, velocity and attitude errors, gyro
+//! and accelerometer bias states (random constant plus first-order
+//! Gauss–Markov), and the odometer's scale factor and two misalignment angles.
+//!
+//! Conventions (Groves 2nd ed. §14.2, ENU, "phi-angle" form):
+//! - δr = position error in metres, ENU at the true position (est − true);
+//! - δv = v_est − v_true, ENU, m/s;
+//! - φ: C_est = (I − [φ×]) C_true, rad (a small rotation of the estimated frame);
+//! - bias states are the residual sensor errors not yet compensated
+//!   (measured = true + bias), rad/s and m/s²;
+//! - k: odometer scale error, ṡ_meas = (1 + k) ṡ; μ = (μ_y, μ_z): the
+//!   odometer axis in the body is (1, μ_z, −μ_y) (small yaw μ_z and pitch μ_y).
+//!
+//! Continuous error dynamics δẋ = F δx + G w (Groves eqs. 14.63–14.69,
+//! simplified for speeds ≪ orbital: transport-rate coupling terms of order
+//! v/R neglected except in −[ω_in×]φ):
+//! - δṙ = δv
+//! - δv̇ = [f^n×] φ − [(2ω_ie + ω_en)×] δv + (2γ/R) δr_U e_U + C_b^n δb_a
+//! - φ̇ = −[ω_in×] φ − C_b^n δb_g
+//! - δḃ_const = 0, δḃ_gm = −δb_gm / τ + w
+
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+
+/// Number of error states.
+pub const N: usize = 24;
+/// Index of the first component of each block.
+pub const POS: usize = 0;
+pub const VEL: usize = 3;
+pub const ATT: usize = 6;
+pub const BG_CONST: usize = 9;
+pub const BG_GM: usize = 12;
+pub const BA_CONST: usize = 15;
+pub const BA_GM: usize = 18;
+pub const ODO_SCALE: usize = 21;
+pub const ODO_MIS: usize = 22;
+
+pub type StateVec = SVector<f64, N>;
+pub type StateMat = SMatrix<f64, N, N>;
+
+/// Sensor error class: the spectral densities and correlation times of the
+/// model (defaults of the simulator's class, issue 2: Optolink FOG, quartz
+/// pendulous accelerometers).
+#[derive(Clone, Debug)]
+pub struct SensorClass {
+    /// Angle random walk, rad/√s.
+    pub arw_rad_sqrt_s: f64,
+    /// Accelerometer white noise, m/s²/√Hz.
+    pub accel_noise_m_s2_sqrt_hz: f64,
+    /// Gyro random-constant bias 1σ, rad/s.
+    pub gyro_bias_rad_s: f64,
+    /// Gyro Gauss–Markov instability 1σ, rad/s, and its correlation time, s.
+    pub gyro_gm_rad_s: f64,
+    pub gyro_gm_tau_s: f64,
+    /// Accelerometer random-constant bias 1σ, m/s².
+    pub accel_bias_m_s2: f64,
+    /// Accelerometer Gauss–Markov 1σ, m/s², and its correlation time, s.
+    pub accel_gm_m_s2: f64,
+    pub accel_gm_tau_s: f64,
+    /// Odometer scale factor 1σ (dimensionless) and misalignment 1σ, rad.
+    pub odo_scale: f64,
+    pub odo_misalignment_rad: f64,
+}
+
+impl Default for SensorClass {
+    fn default() -> Self {
+        let deg_h = std::f64::consts::PI / 180.0 / 3600.0;
+        let ug = 9.80665e-6;
+        Self {
+            arw_rad_sqrt_s: 0.005 * std::f64::consts::PI / 180.0 / 60.0,
+            accel_noise_m_s2_sqrt_hz: 20.0 * ug,
+            gyro_bias_rad_s: 0.05 * deg_h,
+            gyro_gm_rad_s: 0.01 * deg_h,
+            gyro_gm_tau_s: 3600.0,
+            accel_bias_m_s2: 100.0 * ug,
+            accel_gm_m_s2: 20.0 * ug,
+            accel_gm_tau_s: 1800.0,
+            odo_scale: 0.003,
+            odo_misalignment_rad: 0.5f64.to_radians(),
+        }
+    }
+}
+
+/// The navigation quantities the error model is linearized about.
+#[derive(Clone, Copy, Debug)]
+pub struct Linearization {
+    /// Body-to-ENU attitude.
+    pub c_bn: Matrix3<f64>,
+    /// Specific force in ENU, m/s².
+    pub f_n_m_s2: Vector3<f64>,
+    /// Earth rate and transport rate in ENU, rad/s.
+    pub w_ie_n_rad_s: Vector3<f64>,
+    pub w_en_n_rad_s: Vector3<f64>,
+    /// Normal gravity magnitude, m/s², and the mean Earth radius √(M N) + h, m.
+    pub gravity_m_s2: f64,
+    pub radius_m: f64,
+}
+
+fn put(f: &mut StateMat, r: usize, c: usize, m: &Matrix3<f64>) {
+    f.fixed_view_mut::<3, 3>(r, c).copy_from(m);
+}
+
+/// The continuous dynamics matrix F of the module docs.
+pub fn dynamics(lin: &Linearization, class: &SensorClass) -> StateMat {
+    let mut f = StateMat::zeros();
+    put(&mut f, POS, VEL, &Matrix3::identity());
+    put(&mut f, VEL, ATT, &lin.f_n_m_s2.cross_matrix());
+    put(
+        &mut f,
+        VEL,
+        VEL,
+        &-(2.0 * lin.w_ie_n_rad_s + lin.w_en_n_rad_s).cross_matrix(),
+    );
+    f[(VEL + 2, POS + 2)] = 2.0 * lin.gravity_m_s2 / lin.radius_m;
+    put(&mut f, VEL, BA_CONST, &lin.c_bn);
+    put(&mut f, VEL, BA_GM, &lin.c_bn);
+    put(
+        &mut f,
+        ATT,
+        ATT,
+        &-(lin.w_ie_n_rad_s + lin.w_en_n_rad_s).cross_matrix(),
+    );
+    put(&mut f, ATT, BG_CONST, &-lin.c_bn);
+    put(&mut f, ATT, BG_GM, &-lin.c_bn);
+    for i in 0..3 {
+        f[(BG_GM + i, BG_GM + i)] = -1.0 / class.gyro_gm_tau_s;
+        f[(BA_GM + i, BA_GM + i)] = -1.0 / class.accel_gm_tau_s;
+    }
+    f
+}
+
+/// Transition matrix over `dt_s` to second order: Φ = I + F Δt + ½ (F Δt)²
+/// (Groves eq. 3.34 truncated; F changes slowly over the 0.1 s steps used).
+pub fn transition(f: &StateMat, dt_s: f64) -> StateMat {
+    let fdt = f * dt_s;
+    StateMat::identity() + fdt + 0.5 * fdt * fdt
+}
+
+/// Diagonal of the discrete process noise over `dt_s` (Q_d ≈ Q Δt; the
+/// white noises enter velocity and attitude through C_b^n, which leaves an
+/// isotropic density unchanged). Gauss–Markov: q = 2σ²/τ (Groves eq. 14.80).
+pub fn process_noise(class: &SensorClass, dt_s: f64) -> StateVec {
+    let mut q = StateVec::zeros();
+    for i in 0..3 {
+        q[VEL + i] = class.accel_noise_m_s2_sqrt_hz.powi(2) * dt_s;
+        q[ATT + i] = class.arw_rad_sqrt_s.powi(2) * dt_s;
+        q[BG_GM + i] = 2.0 * class.gyro_gm_rad_s.powi(2) / class.gyro_gm_tau_s * dt_s;
+        q[BA_GM + i] = 2.0 * class.accel_gm_m_s2.powi(2) / class.accel_gm_tau_s * dt_s;
+    }
+    q
+}
+
+/// Initial variances: position and velocity from the alignment, attitude
+/// (roll, pitch, heading about E, N, U), and the sensor class for the rest.
+pub fn initial_variances(
+    class: &SensorClass,
+    position_sigma_m: Vector3<f64>,
+    velocity_sigma_m_s: f64,
+    attitude_sigma_rad: Vector3<f64>,
+) -> StateVec {
+    let mut p = StateVec::zeros();
+    for i in 0..3 {
+        p[POS + i] = position_sigma_m[i].powi(2);
+        p[VEL + i] = velocity_sigma_m_s.powi(2);
+        p[ATT + i] = attitude_sigma_rad[i].powi(2);
+        p[BG_CONST + i] = class.gyro_bias_rad_s.powi(2);
+        p[BG_GM + i] = class.gyro_gm_rad_s.powi(2);
+        p[BA_CONST + i] = class.accel_bias_m_s2.powi(2);
+        p[BA_GM + i] = class.accel_gm_m_s2.powi(2);
+    }
+    p[ODO_SCALE] = class.odo_scale.powi(2);
+    p[ODO_MIS] = class.odo_misalignment_rad.powi(2);
+    p[ODO_MIS + 1] = class.odo_misalignment_rad.powi(2);
+    p
+}
+
+/// Rows of H for the odometer velocity measurement (zIV) in the body frame,
+/// z = C_est^T v_est − ṡ_meas e_x, with the non-holonomic constraint in the
+/// y and z rows (Groves eq. 16.39 and §16.3 for the constraint):
+/// z ≈ C^T δv + C^T [v^n×]^T φ … written out: C^T δv − C^T [v^n×] φ
+///     − ṡ k e_x + ṡ (0, μ_z, −μ_y) + noise.
+/// The lever arm of the wheel is taken as zero (wheels ring the pig's axis;
+/// their mean path is the axis path).
+pub fn odometer_velocity_h(
+    c_bn: &Matrix3<f64>,
+    v_n_m_s: &Vector3<f64>,
+    speed_m_s: f64,
+) -> SMatrix<f64, 3, N> {
+    let mut h = SMatrix::<f64, 3, N>::zeros();
+    let cnb = c_bn.transpose();
+    h.fixed_view_mut::<3, 3>(0, VEL).copy_from(&cnb);
+    h.fixed_view_mut::<3, 3>(0, ATT)
+        .copy_from(&(-cnb * v_n_m_s.cross_matrix()));
+    h[(0, ODO_SCALE)] = -speed_m_s;
+    h[(1, ODO_MIS + 1)] = speed_m_s;
+    h[(2, ODO_MIS)] = -speed_m_s;
+    h
+}
+
+/// Rows of H for a position fix (markers, zI): z = r_est − r_fix in ENU m.
+pub fn position_h() -> SMatrix<f64, 3, N> {
+    let mut h = SMatrix::<f64, 3, N>::zeros();
+    h.fixed_view_mut::<3, 3>(0, POS)
+        .copy_from(&Matrix3::identity());
+    h
+}
+
+/// Rows of H for zero velocity while the tool stands still: z = v_est.
+pub fn zero_velocity_h() -> SMatrix<f64, 3, N> {
+    let mut h = SMatrix::<f64, 3, N>::zeros();
+    h.fixed_view_mut::<3, 3>(0, VEL)
+        .copy_from(&Matrix3::identity());
+    h
+}
+
+/// φ from an estimated and a true attitude: C_est C_true^T = I − [φ×].
+pub fn attitude_error(c_est: &Matrix3<f64>, c_true: &Matrix3<f64>) -> Vector3<f64> {
+    let r = c_est * c_true.transpose();
+    let a = 0.5 * (r - r.transpose());
+    -Vector3::new(a[(2, 1)], a[(0, 2)], a[(1, 0)])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::earth::attitude::{Euler, quat_from_euler};
+    use crate::earth::{
+        Geodetic, earth_rate_enu_rad_s, enu_from, geodetic_at_enu, gravity_enu_m_s2,
+        meridian_radius_m, normal_gravity_m_s2, prime_vertical_radius_m, transport_rate_enu_rad_s,
+    };
+    use crate::ins::{ImuIncrement, NavState, Strapdown};
+    use nalgebra::UnitQuaternion;
+
+    /// Increments of a body moving on a circle at constant speed and height,
+    /// with constant body rates, generated by integrating its own truth with
+    /// the mechanization (the truth is the nominal INS; the perturbed INS is
+    /// the "estimate").
+    fn nominal_increment(
+        t_ns: u64,
+        k: u64,
+        c: &Matrix3<f64>,
+        pos: &Geodetic,
+        v: &Vector3<f64>,
+    ) -> ImuIncrement {
+        let dt = 0.01;
+        // Specific force holding v constant in ENU against gravity and Coriolis,
+        // plus a turn: a = ω_turn × v with ω_turn = 0.02 rad/s about Up.
+        let w_turn = Vector3::new(0.0, 0.0, 0.02);
+        let w_ie = earth_rate_enu_rad_s(pos.lat_rad);
+        let w_en = transport_rate_enu_rad_s(pos, v);
+        let f_n = w_turn.cross(v) - gravity_enu_m_s2(pos.lat_rad, pos.height_m)
+            + (2.0 * w_ie + w_en).cross(v);
+        let w_ib_b = c.transpose() * (w_ie + w_en + w_turn)
+            + Vector3::new(0.01 * ((k as f64) * 0.003).sin(), 0.0, 0.0);
+        ImuIncrement {
+            t_ns,
+            dt_s: dt,
+            dtheta_rad: w_ib_b * dt,
+            dv_m_s: c.transpose() * f_n * dt,
+        }
+    }
+
+    #[test]
+    fn linear_model_predicts_the_nonlinear_error_growth() {
+        // Propagate a nominal and a perturbed mechanization side by side for
+        // 120 s and compare est − true with Φ δx0 built from F along the way.
+        // Second-order terms (φ², δb·φ) are ~1e-3 of the first-order ones for
+        // these perturbations, so 3 % agreement shows signs and couplings right.
+        let class = SensorClass::default();
+        let pos0 = Geodetic::from_deg(52.0, 48.0, 100.0);
+        let att0 = quat_from_euler(&Euler {
+            heading_rad: 0.6,
+            pitch_rad: 0.03,
+            roll_rad: 0.4,
+        });
+        let v0 = att0 * Vector3::new(3.0, 0.0, 0.0);
+        let mut truth = Strapdown::new(NavState {
+            t_ns: 0,
+            pos: pos0,
+            vel_enu_m_s: v0,
+            att: att0,
+        });
+        let mut dx0 = StateVec::zeros();
+        dx0.fixed_rows_mut::<3>(POS)
+            .copy_from(&Vector3::new(2.0, -1.0, 0.5));
+        dx0.fixed_rows_mut::<3>(VEL)
+            .copy_from(&Vector3::new(0.02, 0.01, -0.01));
+        dx0.fixed_rows_mut::<3>(ATT)
+            .copy_from(&Vector3::new(2e-4, -1e-4, 5e-4));
+        let bg = Vector3::new(1e-6, -2e-6, 1.5e-6);
+        let ba = Vector3::new(5e-4, -3e-4, 4e-4);
+        dx0.fixed_rows_mut::<3>(BG_CONST).copy_from(&bg);
+        dx0.fixed_rows_mut::<3>(BA_CONST).copy_from(&ba);
+        let c_est0 = (Matrix3::identity() - Vector3::new(2e-4, -1e-4, 5e-4).cross_matrix())
+            * att0.to_rotation_matrix().matrix();
+        let mut est = Strapdown::new(NavState {
+            t_ns: 0,
+            pos: geodetic_at_enu(&pos0, &Vector3::new(2.0, -1.0, 0.5)),
+            vel_enu_m_s: v0 + Vector3::new(0.02, 0.01, -0.01),
+            att: UnitQuaternion::from_matrix(&c_est0),
+        });
+        let mut phi_total = StateMat::identity();
+        let mut c_true = *att0.to_rotation_matrix().matrix();
+        for k in 1..=12_000u64 {
+            let t_ns = k * 10_000_000;
+            let s = truth.state;
+            let inc = nominal_increment(t_ns, k, &c_true, &s.pos, &s.vel_enu_m_s);
+            let lin = Linearization {
+                c_bn: c_true,
+                f_n_m_s2: c_true * inc.dv_m_s / inc.dt_s,
+                w_ie_n_rad_s: earth_rate_enu_rad_s(s.pos.lat_rad),
+                w_en_n_rad_s: transport_rate_enu_rad_s(&s.pos, &s.vel_enu_m_s),
+                gravity_m_s2: normal_gravity_m_s2(s.pos.lat_rad, s.pos.height_m),
+                radius_m: (meridian_radius_m(s.pos.lat_rad)
+                    * prime_vertical_radius_m(s.pos.lat_rad))
+                .sqrt()
+                    + s.pos.height_m,
+            };
+            phi_total = transition(&dynamics(&lin, &class), inc.dt_s) * phi_total;
+            truth.forward(&inc);
+            est.forward(&ImuIncrement {
+                dtheta_rad: inc.dtheta_rad + bg * inc.dt_s,
+                dv_m_s: inc.dv_m_s + ba * inc.dt_s,
+                ..inc
+            });
+            c_true = truth.state.dcm();
+        }
+        let predicted = phi_total * dx0;
+        let d_pos = enu_from(&truth.state.pos, &est.state.pos);
+        let d_vel = est.state.vel_enu_m_s - truth.state.vel_enu_m_s;
+        let d_att = attitude_error(&est.state.dcm(), &c_true);
+        let check = |name: &str, actual: Vector3<f64>, block: usize| {
+            let p: Vector3<f64> = predicted.fixed_rows::<3>(block).into();
+            let rel = (actual - p).norm() / p.norm();
+            assert!(
+                rel < 0.03,
+                "{name}: nonlinear {actual:?} vs linear {p:?} ({rel:.3})"
+            );
+        };
+        check("position", d_pos, POS);
+        check("velocity", d_vel, VEL);
+        check("attitude", d_att, ATT);
+    }
+
+    #[test]
+    fn odometer_h_matches_the_measurement_perturbation() {
+        // z(x + δx) − z(x) = H δx to first order, by finite differences of the
+        // measurement function z = C_est^T v_est − (1 + k) ṡ (1, μ_z, −μ_y).
+        let c = *quat_from_euler(&Euler {
+            heading_rad: 2.0,
+            pitch_rad: -0.2,
+            roll_rad: 1.0,
+        })
+        .to_rotation_matrix()
+        .matrix();
+        let speed = 3.0;
+        let h = odometer_velocity_h(&c, &(c * Vector3::new(speed, 0.0, 0.0)), speed);
+        let z = |dx: &StateVec| -> Vector3<f64> {
+            // True world: attitude c, motion along the odometer axis a(μ) at `speed`;
+            // the odometer reads (1 + k) ṡ; the estimate is perturbed by δv and φ.
+            let phi: Vector3<f64> = dx.fixed_rows::<3>(ATT).into();
+            let c_est = (Matrix3::identity() - phi.cross_matrix()) * c;
+            let (k, mu_y, mu_z) = (dx[ODO_SCALE], dx[ODO_MIS], dx[ODO_MIS + 1]);
+            let v_true = c * (speed * Vector3::new(1.0, mu_z, -mu_y));
+            let v_est = v_true + Vector3::from(dx.fixed_rows::<3>(VEL));
+            c_est.transpose() * v_est - (1.0 + k) * speed * Vector3::x()
+        };
+        let base = z(&StateVec::zeros());
+        for i in [
+            VEL,
+            VEL + 1,
+            VEL + 2,
+            ATT,
+            ATT + 1,
+            ATT + 2,
+            ODO_SCALE,
+            ODO_MIS,
+            ODO_MIS + 1,
+        ] {
+            let mut dx = StateVec::zeros();
+            dx[i] = 1e-6;
+            let fd = (z(&dx) - base) / 1e-6;
+            let col: Vector3<f64> = h.column(i).into();
+            assert!((fd - col).norm() < 1e-5, "state {i}: {fd:?} vs {col:?}");
+        }
+    }
+}
