@@ -7,6 +7,7 @@
 pub mod align;
 pub mod cmd;
 pub mod earth;
+pub mod filter;
 pub mod ins;
 pub mod io;
 pub mod markers;

@@ -1,0 +1,418 @@
+//! U-D factorized covariance P = U D Uᵀ (U unit upper triangular, D diagonal)
+//! with Thornton's time update and Bierman's scalar measurement update.
+//!
+//! Everything is fixed size (`SMatrix`/`SVector` on the stack): no allocation.
+
+use nalgebra::{RowSVector, SMatrix, SVector};
+
+/// Why an update was refused. On any error the factors are left unchanged.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum UdError {
+    /// A scalar measurement noise variance r that is not finite and > 0.
+    #[error("measurement noise variance must be finite and > 0, got {0}")]
+    BadMeasurementVariance(f64),
+    /// s = h P hᵀ + r came out non-finite (non-finite h or factors).
+    #[error("innovation variance is not finite and > 0: {0}")]
+    BadInnovationVariance(f64),
+    /// A process noise variance that is negative or not finite.
+    #[error("process noise variance must be finite and >= 0, got {0}")]
+    BadProcessNoise(f64),
+    /// Φ U D Uᵀ Φᵀ + G Q Gᵀ came out non-finite (non-finite Φ or G).
+    #[error("time update produced a non-finite covariance")]
+    NonFiniteTimeUpdate,
+    /// A full measurement noise covariance R without a Cholesky factor.
+    #[error("measurement noise covariance R is not positive definite")]
+    RNotPositiveDefinite,
+    /// A state index ≥ N.
+    #[error("state index {index} out of range for {n} states")]
+    IndexOutOfRange { index: usize, n: usize },
+    /// A variance to set that is not finite and > 0.
+    #[error("variance must be finite and > 0, got {0}")]
+    BadVariance(f64),
+    /// `indices` and `values` of different lengths.
+    #[error("{indices} indices but {values} values")]
+    LengthMismatch { indices: usize, values: usize },
+    /// Refactoring after a modification failed (only if the factors were
+    /// already numerically singular).
+    #[error("covariance is not positive definite")]
+    NotPositiveDefinite,
+}
+
+/// Result of one scalar measurement update (Bierman 1977 §V.3).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScalarUpdate<const N: usize> {
+    /// Kalman gain K = P⁻ hᵀ / s; the caller applies x̂ += K y.
+    pub k: SVector<f64, N>,
+    /// Innovation variance s = h P⁻ hᵀ + r (before the update).
+    pub s: f64,
+}
+
+/// Covariance P = U D Uᵀ of an N-state filter (Bierman 1977 §III).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UdCovariance<const N: usize> {
+    /// Unit upper triangular factor.
+    u: SMatrix<f64, N, N>,
+    /// Diagonal factor, every entry ≥ 0 (> 0 for a positive definite P).
+    d: SVector<f64, N>,
+}
+
+impl<const N: usize> UdCovariance<N> {
+    /// Diagonal P (U = I, D = variances). None unless every variance is finite and > 0.
+    pub fn from_diagonal(variances: &SVector<f64, N>) -> Option<Self> {
+        if variances.iter().all(|v| v.is_finite() && *v > 0.0) {
+            Some(Self {
+                u: SMatrix::identity(),
+                d: *variances,
+            })
+        } else {
+            None
+        }
+    }
+
+    /// U-D decomposition P = U D Uᵀ (Bierman 1977 §III, Table III.2, backward
+    /// column sweep). Reads only the upper triangle of `p`. None if P is not
+    /// (numerically) positive definite or not finite.
+    pub fn from_covariance(p: &SMatrix<f64, N, N>) -> Option<Self> {
+        let mut a = *p;
+        let mut u = SMatrix::<f64, N, N>::identity();
+        let mut d = SVector::<f64, N>::zeros();
+        for j in (0..N).rev() {
+            let dj = a[(j, j)];
+            if !(dj.is_finite() && dj > 0.0) {
+                return None;
+            }
+            d[j] = dj;
+            for i in 0..j {
+                // u_ij = P_ij / d_j
+                u[(i, j)] = a[(i, j)] / dj;
+            }
+            for k in 0..j {
+                // P_ik -= u_ij d_j u_kj for i ≤ k < j (upper triangle only)
+                let ukj_dj = u[(k, j)] * dj;
+                for i in 0..=k {
+                    a[(i, k)] -= u[(i, j)] * ukj_dj;
+                }
+            }
+        }
+        if u.iter().all(|x| x.is_finite()) {
+            Some(Self { u, d })
+        } else {
+            None
+        }
+    }
+
+    /// From given factors. None unless `u` is exactly unit upper triangular
+    /// and `d` is finite and ≥ 0.
+    pub fn from_factors(u: &SMatrix<f64, N, N>, d: &SVector<f64, N>) -> Option<Self> {
+        let mut ok = d.iter().all(|v| v.is_finite() && *v >= 0.0);
+        for j in 0..N {
+            for i in 0..N {
+                let x = u[(i, j)];
+                ok &= match i.cmp(&j) {
+                    std::cmp::Ordering::Less => x.is_finite(),
+                    std::cmp::Ordering::Equal => x == 1.0,
+                    std::cmp::Ordering::Greater => x == 0.0,
+                };
+            }
+        }
+        ok.then_some(Self { u: *u, d: *d })
+    }
+
+    /// The unit upper triangular factor U.
+    pub fn u(&self) -> &SMatrix<f64, N, N> {
+        &self.u
+    }
+
+    /// The diagonal factor D (as a vector).
+    pub fn d(&self) -> &SVector<f64, N> {
+        &self.d
+    }
+
+    /// Reconstructs P = U D Uᵀ, exactly symmetric (upper triangle mirrored).
+    pub fn covariance(&self) -> SMatrix<f64, N, N> {
+        let mut p = SMatrix::<f64, N, N>::zeros();
+        for k in 0..N {
+            for i in 0..=k {
+                // P_ik = Σ_{j ≥ k} u_ij d_j u_kj (i ≤ k)
+                let mut s = 0.0;
+                for j in k..N {
+                    s += self.u[(i, j)] * self.d[j] * self.u[(k, j)];
+                }
+                p[(i, k)] = s;
+                p[(k, i)] = s;
+            }
+        }
+        p
+    }
+
+    /// Diagonal of P, P_ii = Σ_{j ≥ i} u_ij² d_j, in O(N²) without forming P.
+    pub fn diagonal_variances(&self) -> SVector<f64, N> {
+        SVector::from_fn(|i, _| (i..N).map(|j| self.u[(i, j)].powi(2) * self.d[j]).sum())
+    }
+
+    /// Innovation variance s = h P hᵀ + r = Σ d_j f_j² + r with f = Uᵀ hᵀ,
+    /// without updating (for chi-square gating of y²/s).
+    pub fn innovation_variance(&self, h: &RowSVector<f64, N>, r: f64) -> f64 {
+        let f = self.u.tr_mul(&h.transpose());
+        r + f.dot(&f.component_mul(&self.d))
+    }
+
+    /// Thornton's time update with G = I: U⁺D⁺U⁺ᵀ = Φ U D Uᵀ Φᵀ + diag(q).
+    /// See [`Self::time_update_g`].
+    pub fn time_update(
+        &mut self,
+        phi: &SMatrix<f64, N, N>,
+        q_diag: &SVector<f64, N>,
+    ) -> Result<(), UdError> {
+        self.time_update_g(phi, &SMatrix::<f64, N, N>::identity(), q_diag)
+    }
+
+    /// Thornton's time update (Thornton 1976; Bierman 1977 §VI.4; Grewal &
+    /// Andrews §6.6): U⁺D⁺U⁺ᵀ = Φ U D Uᵀ Φᵀ + G diag(q) Gᵀ by the modified
+    /// weighted Gram–Schmidt (MWGS) orthogonalization of the rows of
+    /// W = [Φ U | G] with weights D̃ = diag(D, q).
+    ///
+    /// `q_diag` must be finite and ≥ 0. A row whose weighted norm is exactly
+    /// zero (singular P⁺, only possible with q = 0 on a singular Φ) gives
+    /// d⁺_j = 0 and an identity column j in U⁺, which is still a valid
+    /// factorization of the (semidefinite) result.
+    pub fn time_update_g<const M: usize>(
+        &mut self,
+        phi: &SMatrix<f64, N, N>,
+        g: &SMatrix<f64, N, M>,
+        q_diag: &SVector<f64, M>,
+    ) -> Result<(), UdError> {
+        if let Some(q) = q_diag.iter().find(|q| !(q.is_finite() && **q >= 0.0)) {
+            return Err(UdError::BadProcessNoise(*q));
+        }
+        // Rows of W stored as columns (contiguous in column-major storage):
+        // wa = (Φ U)ᵀ, wb = Gᵀ.
+        let mut wa: SMatrix<f64, N, N> = (phi * self.u).transpose();
+        let mut wb: SMatrix<f64, M, N> = g.transpose();
+        let mut u = SMatrix::<f64, N, N>::identity();
+        let mut d = SVector::<f64, N>::zeros();
+        for j in (0..N).rev() {
+            // c = D̃ w_j, d⁺_j = w_jᵀ D̃ w_j (Bierman 1977 §VI.4, MWGS)
+            let ca: SVector<f64, N> = wa.column(j).component_mul(&self.d);
+            let cb: SVector<f64, M> = wb.column(j).component_mul(q_diag);
+            let dj = wa.column(j).dot(&ca) + wb.column(j).dot(&cb);
+            if !dj.is_finite() {
+                return Err(UdError::NonFiniteTimeUpdate);
+            }
+            d[j] = dj;
+            if dj == 0.0 {
+                // D̃ w_j = 0: w_j is weightless, nothing to remove from the other rows.
+                continue;
+            }
+            let inv_dj = 1.0 / dj;
+            for i in 0..j {
+                // u⁺_ij = w_iᵀ D̃ w_j / d⁺_j ; w_i ← w_i − u⁺_ij w_j
+                let uij = (wa.column(i).dot(&ca) + wb.column(i).dot(&cb)) * inv_dj;
+                u[(i, j)] = uij;
+                axpy_column(&mut wa, i, j, -uij);
+                axpy_column(&mut wb, i, j, -uij);
+            }
+        }
+        if !u.iter().all(|x| x.is_finite()) {
+            return Err(UdError::NonFiniteTimeUpdate);
+        }
+        self.u = u;
+        self.d = d;
+        Ok(())
+    }
+
+    /// Bierman's scalar measurement update (Bierman 1977 §V.3) for
+    /// z = h x + v, Var(v) = r. Updates U and D to the posterior and returns
+    /// the gain K and the innovation variance s = h P⁻ hᵀ + r; the caller
+    /// applies x̂ += K y with its innovation y = z − h x̂.
+    ///
+    /// Refused (factors unchanged) if r is not finite and > 0 (a perfect
+    /// measurement r = 0 is not supported: it would zero a d_j and divide by
+    /// α = 0 later on), or if s comes out non-finite.
+    pub fn measurement_update(
+        &mut self,
+        h: &RowSVector<f64, N>,
+        r: f64,
+    ) -> Result<ScalarUpdate<N>, UdError> {
+        if !(r.is_finite() && r > 0.0) {
+            return Err(UdError::BadMeasurementVariance(r));
+        }
+        // f = Uᵀ hᵀ, v = D f (Bierman 1977 §V.3)
+        let f = self.u.tr_mul(&h.transpose());
+        let v = f.component_mul(&self.d);
+        let s = r + f.dot(&v);
+        if !(s.is_finite() && s > 0.0) {
+            return Err(UdError::BadInnovationVariance(s));
+        }
+        // α_j = r + Σ_{i ≤ j} v_i f_i > 0 since r > 0, d ≥ 0.
+        let mut b = SVector::<f64, N>::zeros();
+        let mut alpha = r;
+        for j in 0..N {
+            let alpha_prev = alpha;
+            alpha += v[j] * f[j];
+            // λ_j = −f_j / α_{j−1}; d_j ← d_j α_{j−1} / α_j
+            let lambda = -f[j] / alpha_prev;
+            self.d[j] *= alpha_prev / alpha;
+            for i in 0..j {
+                // u_ij ← u_ij + b_i λ_j ; b_i ← b_i + v_j u_ij(old)
+                let uij = self.u[(i, j)];
+                self.u[(i, j)] = uij + b[i] * lambda;
+                b[i] += v[j] * uij;
+            }
+            b[j] = v[j];
+        }
+        // K = b / α_N, s = α_N
+        Ok(ScalarUpdate {
+            k: b / alpha,
+            s: alpha,
+        })
+    }
+
+    /// Scalar update that also applies x̂ += K y; returns the update.
+    pub fn update_scalar(
+        &mut self,
+        x: &mut SVector<f64, N>,
+        h: &RowSVector<f64, N>,
+        r: f64,
+        y: f64,
+    ) -> Result<ScalarUpdate<N>, UdError> {
+        let up = self.measurement_update(h, r)?;
+        *x += up.k * y;
+        Ok(up)
+    }
+
+    /// Vector measurement z = H x + v with independent components
+    /// (R = diag(r_diag)) processed as M sequential scalar updates.
+    ///
+    /// `y` is the innovation z − H x̂ computed at the x̂ passed in. Each scalar
+    /// sees the state already corrected by the earlier ones, so its innovation
+    /// is re-formed as y_i − h_i Δx, where Δx is the change of x̂ so far; the
+    /// result equals the batch update with R diagonal. Returns the sequential
+    /// innovation variances s_i (each conditioned on components < i).
+    /// Transactional: on error neither `self` nor `x` is modified.
+    pub fn update_vector<const M: usize>(
+        &mut self,
+        x: &mut SVector<f64, N>,
+        h: &SMatrix<f64, M, N>,
+        r_diag: &SVector<f64, M>,
+        y: &SVector<f64, M>,
+    ) -> Result<SVector<f64, M>, UdError> {
+        let mut ud = *self;
+        let mut dx = SVector::<f64, N>::zeros();
+        let mut s = SVector::<f64, M>::zeros();
+        for i in 0..M {
+            let hi = h.row(i).into_owned();
+            let up = ud.measurement_update(&hi, r_diag[i])?;
+            // y_i − h_i Δx: innovation against the partly corrected state
+            let yi = y[i] - (hi * dx)[0];
+            dx += up.k * yi;
+            s[i] = up.s;
+        }
+        *self = ud;
+        *x += dx;
+        Ok(s)
+    }
+
+    /// Vector measurement with a full (correlated) R: decorrelates with
+    /// [`decorrelate`] (R = L Lᵀ, H̄ = L⁻¹H, ȳ = L⁻¹y, R̄ = I; Bierman 1977
+    /// §II.5 / Grewal & Andrews §6.5) and then runs [`Self::update_vector`].
+    /// Returns the sequential innovation variances of the whitened components.
+    pub fn update_vector_correlated<const M: usize>(
+        &mut self,
+        x: &mut SVector<f64, N>,
+        h: &SMatrix<f64, M, N>,
+        r: &SMatrix<f64, M, M>,
+        y: &SVector<f64, M>,
+    ) -> Result<SVector<f64, M>, UdError> {
+        let (h_bar, y_bar) = decorrelate(h, r, y)?;
+        self.update_vector(x, &h_bar, &SVector::<f64, M>::repeat(1.0), &y_bar)
+    }
+
+    /// Sets the variances of the states in `indices` to `values` and zeroes
+    /// their cross-covariances with every other state (e.g. the backward
+    /// filter's start: "no prior information" on those states). Other entries
+    /// of P are unchanged.
+    ///
+    /// Done by reconstruct–modify–refactor (O(N³), meant for rare resets, not
+    /// the hot path): the result is positive definite whenever P was, since
+    /// it is block diagonal in a principal submatrix of P and the new
+    /// positive variances. Duplicate indices: the last value wins.
+    /// On error the factors are unchanged.
+    pub fn set_variances(&mut self, indices: &[usize], values: &[f64]) -> Result<(), UdError> {
+        if indices.len() != values.len() {
+            return Err(UdError::LengthMismatch {
+                indices: indices.len(),
+                values: values.len(),
+            });
+        }
+        if let Some(&index) = indices.iter().find(|&&i| i >= N) {
+            return Err(UdError::IndexOutOfRange { index, n: N });
+        }
+        if let Some(v) = values.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+            return Err(UdError::BadVariance(*v));
+        }
+        let mut p = self.covariance();
+        for (&i, &v) in indices.iter().zip(values) {
+            p.row_mut(i).fill(0.0);
+            p.column_mut(i).fill(0.0);
+            p[(i, i)] = v;
+        }
+        *self = Self::from_covariance(&p).ok_or(UdError::NotPositiveDefinite)?;
+        Ok(())
+    }
+
+    /// Multiplies P by `factor` (> 0, finite): D ← factor D (e.g. to inflate
+    /// a covariance handed from the forward to the backward filter).
+    pub fn scale_covariance(&mut self, factor: f64) -> Result<(), UdError> {
+        if !(factor.is_finite() && factor > 0.0) {
+            return Err(UdError::BadVariance(factor));
+        }
+        self.d *= factor;
+        Ok(())
+    }
+
+    /// Closed-loop feedback reset: after the error-state estimate x̂ has been
+    /// fed back into the navigation solution, x̂ is zeroed. U and D are kept:
+    /// the reset Jacobian of an ESKF with a small-angle attitude reset is
+    /// I + O(δθ̂) (Solà 2017, "Quaternion kinematics for the error-state
+    /// Kalman filter", §7.2), so P is unchanged to first order.
+    pub fn reset_state(&self, x: &mut SVector<f64, N>) {
+        x.fill(0.0);
+    }
+}
+
+/// Whitens a measurement with a full noise covariance R (Bierman 1977 §II.5):
+/// with the Cholesky factor R = L Lᵀ, returns H̄ = L⁻¹ H and ȳ = L⁻¹ y, whose
+/// noise covariance is I, so the components can be processed as independent
+/// scalars with r = 1. Reads only the lower triangle of R.
+pub fn decorrelate<const M: usize, const N: usize>(
+    h: &SMatrix<f64, M, N>,
+    r: &SMatrix<f64, M, M>,
+    y: &SVector<f64, M>,
+) -> Result<(SMatrix<f64, M, N>, SVector<f64, M>), UdError> {
+    let l = r.cholesky().ok_or(UdError::RNotPositiveDefinite)?.l();
+    let h_bar = l
+        .solve_lower_triangular(h)
+        .ok_or(UdError::RNotPositiveDefinite)?;
+    let y_bar = l
+        .solve_lower_triangular(y)
+        .ok_or(UdError::RNotPositiveDefinite)?;
+    Ok((h_bar, y_bar))
+}
+
+/// w_i ← w_i + a w_j on columns i ≠ j of a column-major matrix.
+#[inline]
+fn axpy_column<const R: usize, const C: usize>(
+    w: &mut SMatrix<f64, R, C>,
+    i: usize,
+    j: usize,
+    a: f64,
+) {
+    debug_assert!(i < j);
+    let (lo, hi) = w.as_mut_slice().split_at_mut(j * R);
+    let wi = &mut lo[i * R..(i + 1) * R];
+    let wj = &hi[..R];
+    for (x, y) in wi.iter_mut().zip(wj) {
+        *x += a * y;
+    }
+}
