@@ -21,8 +21,12 @@
 //!
 //! Pure math, fixed-size nalgebra types, no allocation, no I/O.
 //!
-//! Cost at N = 18 (release-like test profile, one core, see the ignored test
-//! `filter::tests::perf_n18`): see the figures in that test's doc comment.
+//! Cost at N = 18 (test profile, opt-level 2, one core of a shared, loaded
+//! 2-core machine; ignored test `filter::tests::perf_n18`): Thornton time
+//! update ≈ 7–10 µs (G = I) and ≈ 5–9 µs (G 18×6), Bierman scalar update
+//! ≈ 0.2–0.3 µs, against ≈ 10–17 µs for one textbook time + Joseph scalar
+//! update. A 10 h run at 10 Hz with a 3-component update per step thus costs
+//! ≈ 3–4 s of filter arithmetic.
 
 mod ud;
 

@@ -164,7 +164,10 @@ impl<const N: usize> UdCovariance<N> {
         phi: &SMatrix<f64, N, N>,
         q_diag: &SVector<f64, N>,
     ) -> Result<(), UdError> {
-        self.time_update_g(phi, &SMatrix::<f64, N, N>::identity(), q_diag)
+        check_q(q_diag)?;
+        // W's G block starts as I and stays upper triangular under MWGS (row j
+        // only receives multiples of rows k > j): `true` skips its zeros.
+        self.mwgs(phi, SMatrix::<f64, N, N>::identity(), q_diag, true)
     }
 
     /// Thornton's time update (Thornton 1976; Bierman 1977 §VI.4; Grewal &
@@ -182,20 +185,35 @@ impl<const N: usize> UdCovariance<N> {
         g: &SMatrix<f64, N, M>,
         q_diag: &SVector<f64, M>,
     ) -> Result<(), UdError> {
-        if let Some(q) = q_diag.iter().find(|q| !(q.is_finite() && **q >= 0.0)) {
-            return Err(UdError::BadProcessNoise(*q));
-        }
+        check_q(q_diag)?;
+        self.mwgs(phi, g.transpose(), q_diag, false)
+    }
+
+    /// MWGS core of the time update on W = [Φ U | G], with `gt` = Gᵀ. If
+    /// `g_upper`, row j of G is zero before column j (G = I), and the G-block
+    /// products start at column j.
+    fn mwgs<const M: usize>(
+        &mut self,
+        phi: &SMatrix<f64, N, N>,
+        gt: SMatrix<f64, M, N>,
+        q_diag: &SVector<f64, M>,
+        g_upper: bool,
+    ) -> Result<(), UdError> {
         // Rows of W stored as columns (contiguous in column-major storage):
         // wa = (Φ U)ᵀ, wb = Gᵀ.
         let mut wa: SMatrix<f64, N, N> = (phi * self.u).transpose();
-        let mut wb: SMatrix<f64, M, N> = g.transpose();
+        let mut wb = gt;
         let mut u = SMatrix::<f64, N, N>::identity();
         let mut d = SVector::<f64, N>::zeros();
         for j in (0..N).rev() {
+            let lo = if g_upper { j } else { 0 };
             // c = D̃ w_j, d⁺_j = w_jᵀ D̃ w_j (Bierman 1977 §VI.4, MWGS)
             let ca: SVector<f64, N> = wa.column(j).component_mul(&self.d);
-            let cb: SVector<f64, M> = wb.column(j).component_mul(q_diag);
-            let dj = wa.column(j).dot(&ca) + wb.column(j).dot(&cb);
+            let mut cb = SVector::<f64, M>::zeros();
+            for k in lo..M {
+                cb[k] = wb[(k, j)] * q_diag[k];
+            }
+            let dj = wa.column(j).dot(&ca) + dot_from(&wb, j, &cb, lo);
             if !dj.is_finite() {
                 return Err(UdError::NonFiniteTimeUpdate);
             }
@@ -207,10 +225,10 @@ impl<const N: usize> UdCovariance<N> {
             let inv_dj = 1.0 / dj;
             for i in 0..j {
                 // u⁺_ij = w_iᵀ D̃ w_j / d⁺_j ; w_i ← w_i − u⁺_ij w_j
-                let uij = (wa.column(i).dot(&ca) + wb.column(i).dot(&cb)) * inv_dj;
+                let uij = (wa.column(i).dot(&ca) + dot_from(&wb, i, &cb, lo)) * inv_dj;
                 u[(i, j)] = uij;
-                axpy_column(&mut wa, i, j, -uij);
-                axpy_column(&mut wb, i, j, -uij);
+                axpy_column(&mut wa, i, j, -uij, 0);
+                axpy_column(&mut wb, i, j, -uij, lo);
             }
         }
         if !u.iter().all(|x| x.is_finite()) {
@@ -400,18 +418,39 @@ pub fn decorrelate<const M: usize, const N: usize>(
     Ok((h_bar, y_bar))
 }
 
-/// w_i ← w_i + a w_j on columns i ≠ j of a column-major matrix.
+/// Process noise variances must be finite and ≥ 0.
+fn check_q<const M: usize>(q_diag: &SVector<f64, M>) -> Result<(), UdError> {
+    match q_diag.iter().find(|q| !(q.is_finite() && **q >= 0.0)) {
+        Some(q) => Err(UdError::BadProcessNoise(*q)),
+        None => Ok(()),
+    }
+}
+
+/// Σ_{k ≥ lo} w_ki c_k (column i of a column-major matrix).
+#[inline]
+fn dot_from<const R: usize, const C: usize>(
+    w: &SMatrix<f64, R, C>,
+    i: usize,
+    c: &SVector<f64, R>,
+    lo: usize,
+) -> f64 {
+    let wi = &w.as_slice()[i * R + lo..(i + 1) * R];
+    wi.iter().zip(&c.as_slice()[lo..]).map(|(a, b)| a * b).sum()
+}
+
+/// w_ki ← w_ki + a w_kj for k ≥ lo, on columns i < j of a column-major matrix.
 #[inline]
 fn axpy_column<const R: usize, const C: usize>(
     w: &mut SMatrix<f64, R, C>,
     i: usize,
     j: usize,
     a: f64,
+    lo: usize,
 ) {
     debug_assert!(i < j);
-    let (lo, hi) = w.as_mut_slice().split_at_mut(j * R);
-    let wi = &mut lo[i * R..(i + 1) * R];
-    let wj = &hi[..R];
+    let (left, right) = w.as_mut_slice().split_at_mut(j * R);
+    let wi = &mut left[i * R + lo..(i + 1) * R];
+    let wj = &right[lo..R];
     for (x, y) in wi.iter_mut().zip(wj) {
         *x += a * y;
     }
