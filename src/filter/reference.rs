@@ -1,8 +1,8 @@
 //! Textbook covariance-form Kalman filter, the reference for the U-D tests.
 //!
 //! Time update P = Φ P Φᵀ + G Q Gᵀ; measurement update in the Joseph
-//! stabilized form P = (I − K H) P (I − K H)ᵀ + K R Kᵀ (Grewal & Andrews
-//! §6.4; Bucy & Joseph 1968). P is symmetrized after every step.
+//! stabilized form P = (I − K H) P (I − K H)ᵀ + K R Kᵀ (Bucy & Joseph
+//! 1968; Grewal & Andrews ch. 6). P is symmetrized after every step.
 
 use nalgebra::{RowSVector, SMatrix, SVector};
 

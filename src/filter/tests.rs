@@ -556,7 +556,7 @@ fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
 /// misalignments (16..18, rad).
 const NS: usize = 18;
 
-/// Φ = I + F Δt with the usual INS error coupling (Titterton & Weston §12.3):
+/// Φ = I + F Δt with the usual INS error coupling (Titterton & Weston ch. 12):
 /// δṗ = δv, δv̇ = f × ψ + C b_a, ψ̇ = −ω_ie × ψ − C b_g, Gauss–Markov biases.
 fn ins_phi(f_n: &Vector3<f64>, c_bn: &Matrix3<f64>, dt_s: f64) -> SMatrix<f64, NS, NS> {
     let tau_s = 3600.0;
@@ -817,4 +817,26 @@ fn perf_n18() {
         t_meas * 1e6,
         t_ref * 1e6
     );
+}
+
+#[test]
+fn from_factors_and_scale() {
+    let mut u = SMatrix::<f64, 3, 3>::identity();
+    u[(0, 2)] = 0.5;
+    let d = SVector::<f64, 3>::new(1.0, 2.0, 3.0);
+    let mut ud = UdCovariance::from_factors(&u, &d).expect("valid factors");
+    assert_eq!(ud.u(), &u);
+    assert_eq!(ud.d(), &d);
+    let p = u * SMatrix::from_diagonal(&d) * u.transpose();
+    assert!(rel(&ud.covariance(), &p) < 1e-15);
+    ud.scale_covariance(4.0).expect("positive");
+    assert!(rel(&ud.covariance(), &(p * 4.0)) < 1e-15);
+    assert!(ud.scale_covariance(-1.0).is_err());
+    let mut bad = u;
+    bad[(2, 0)] = 1e-3;
+    assert!(UdCovariance::from_factors(&bad, &d).is_none());
+    bad = u;
+    bad[(1, 1)] = 2.0;
+    assert!(UdCovariance::from_factors(&bad, &d).is_none());
+    assert!(UdCovariance::from_factors(&u, &SVector::<f64, 3>::new(1.0, -2.0, 3.0)).is_none());
 }

@@ -47,7 +47,7 @@ pub struct ScalarUpdate<const N: usize> {
     pub s: f64,
 }
 
-/// Covariance P = U D Uᵀ of an N-state filter (Bierman 1977 §III).
+/// Covariance P = U D Uᵀ of an N-state filter (Bierman 1977 ch. III).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct UdCovariance<const N: usize> {
     /// Unit upper triangular factor.
@@ -69,7 +69,7 @@ impl<const N: usize> UdCovariance<N> {
         }
     }
 
-    /// U-D decomposition P = U D Uᵀ (Bierman 1977 §III, Table III.2, backward
+    /// U-D decomposition P = U D Uᵀ (Bierman 1977 ch. III, backward
     /// column sweep). Reads only the upper triangle of `p`. None if P is not
     /// (numerically) positive definite or not finite.
     pub fn from_covariance(p: &SMatrix<f64, N, N>) -> Option<Self> {
@@ -332,8 +332,8 @@ impl<const N: usize> UdCovariance<N> {
     }
 
     /// Vector measurement with a full (correlated) R: decorrelates with
-    /// [`decorrelate`] (R = L Lᵀ, H̄ = L⁻¹H, ȳ = L⁻¹y, R̄ = I; Bierman 1977
-    /// §II.5 / Grewal & Andrews §6.5) and then runs [`Self::update_vector`].
+    /// [`decorrelate`] (R = L Lᵀ, H̄ = L⁻¹H, ȳ = L⁻¹y, R̄ = I; prewhitening,
+    /// Grewal & Andrews ch. 6) and then runs [`Self::update_vector`].
     /// Returns the sequential innovation variances of the whitened components.
     pub fn update_vector_correlated<const M: usize>(
         &mut self,
@@ -393,13 +393,13 @@ impl<const N: usize> UdCovariance<N> {
     /// fed back into the navigation solution, x̂ is zeroed. U and D are kept:
     /// the reset Jacobian of an ESKF with a small-angle attitude reset is
     /// I + O(δθ̂) (Solà 2017, "Quaternion kinematics for the error-state
-    /// Kalman filter", §7.2), so P is unchanged to first order.
+    /// Kalman filter", section "ESKF reset"), so P is unchanged to first order.
     pub fn reset_state(&self, x: &mut SVector<f64, N>) {
         x.fill(0.0);
     }
 }
 
-/// Whitens a measurement with a full noise covariance R (Bierman 1977 §II.5):
+/// Whitens a measurement with a full noise covariance R (prewhitening):
 /// with the Cholesky factor R = L Lᵀ, returns H̄ = L⁻¹ H and ȳ = L⁻¹ y, whose
 /// noise covariance is I, so the components can be processed as independent
 /// scalars with r = 1. Reads only the lower triangle of R.
