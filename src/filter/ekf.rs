@@ -185,11 +185,21 @@ impl Ekf {
         }
         let lin = self.linearization(&(self.cov_dv_b / dt));
         let f = model::dynamics(&lin, &self.cfg.class);
-        let signed_dt = match self.direction {
-            Direction::Forward => dt,
-            Direction::Backward => -dt,
+        let phi = match self.direction {
+            Direction::Forward => model::transition(&f, dt),
+            Direction::Backward => {
+                // Reverse-time error dynamics −F for the navigation errors; a
+                // stationary Gauss–Markov bias is time-reversible, so its
+                // blocks keep their decay e^{−Δt/τ} backward too.
+                let mut fb = -f;
+                for i in [BG_GM, BA_GM] {
+                    for j in 0..3 {
+                        fb[(i + j, i + j)] = f[(i + j, i + j)];
+                    }
+                }
+                model::transition(&fb, dt)
+            }
         };
-        let phi = model::transition(&f, signed_dt);
         let q = model::process_noise(&self.cfg.class, dt);
         self.p
             .time_update(&phi, &q)
@@ -330,6 +340,12 @@ impl Ekf {
         let mut inn = self.update(&h, &SVector::<f64, 3>::repeat(1.0), &y_bar, Some(self.cfg.gate_chi2_3dof))?;
         inn.y = y;
         Ok(inn)
+    }
+
+    /// Covariance of the navigation errors (δr ENU m, δv m/s, φ rad): the
+    /// block the forward–backward merge combines.
+    pub fn nav_covariance(&self) -> SMatrix<f64, 9, 9> {
+        self.p.covariance().fixed_view::<9, 9>(POS, POS).into_owned()
     }
 
     /// 1σ position (E, N, U, m) and attitude (about E, N, U, rad) uncertainty.

@@ -1,0 +1,231 @@
+//! Exploration of the forward filter, the backward filter and their merge on a
+//! simulated run (not the product path, which streams and spills; this holds
+//! the forward solution in memory): `cargo run --release --example
+//! smoother_explore -- DIR` with DIR from `pignav simulate --truth-rate-hz 10`.
+//! The forward filter starts from the truth at departure with alignment-sized
+//! uncertainty; the backward one from the forward final state with a large
+//! covariance. Prints errors against truth for forward, backward and merged.
+use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
+use pignav::earth::{Geodetic, enu_from, geodetic_at_enu};
+use pignav::filter::ekf::{Direction, Ekf, FilterConfig};
+use pignav::filter::model::{SensorClass, initial_variances};
+use pignav::ins::{ImuIncrement, NavState};
+use pignav::io::{IndexedMessages, Order};
+use pignav::markers::{MarkerKind, Survey};
+use pignav::msg;
+use pignav::report::evaluate::Percentiles;
+
+fn nav(t: &msg::NavState) -> NavState {
+    let v = t.velocity_enu.unwrap_or_default();
+    let q = t.orientation.unwrap_or_default();
+    NavState {
+        t_ns: t.timestamp_ns,
+        pos: Geodetic::from_deg(t.latitude_deg, t.longitude_deg, t.height_m),
+        vel_enu_m_s: Vector3::new(v.x, v.y, v.z),
+        att: UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z)),
+    }
+}
+
+type Cov9 = SMatrix<f64, 9, 9>;
+
+/// Runs one filter pass over the run in its direction of time; calls `at_epoch`
+/// whenever the filter state reaches a truth epoch.
+fn pass(
+    dir: &std::path::Path,
+    survey: &Survey,
+    ekf: &mut Ekf,
+    range: (u64, u64),
+    epochs: &std::collections::BTreeSet<u64>,
+    mut at_epoch: impl FnMut(&Ekf),
+) -> anyhow::Result<usize> {
+    let order = match ekf.direction {
+        Direction::Forward => Order::Forward,
+        Direction::Backward => Order::Reverse,
+    };
+    let mut pending: Option<ImuIncrement> = None;
+    let mut window: Option<Vec<i64>> = None;
+    let mut odo_count = 0;
+    let mut still = 0;
+    let mut rejected = 0;
+    for m in IndexedMessages::open(&dir.join("run.mcap"), &["/imu", "/odometer", "/marker_pass"], Some(range), order)? {
+        let m = m?;
+        match m.channel.topic.as_str() {
+            "/imu" => {
+                let s: msg::ImuSample = m.decode()?;
+                let cur = ImuIncrement {
+                    t_ns: s.timestamp_ns,
+                    dt_s: s.interval_ns as f64 * 1e-9,
+                    dtheta_rad: s.delta_angle.as_ref().unwrap().into(),
+                    dv_m_s: s.delta_velocity.as_ref().unwrap().into(),
+                };
+                match ekf.direction {
+                    Direction::Forward => {
+                        ekf.propagate(pending.as_ref(), &cur)?;
+                        pending = Some(cur);
+                    }
+                    Direction::Backward => {
+                        // Interval of `later` is integrated once its predecessor `cur` is known.
+                        if let Some(later) = pending {
+                            if later.t_ns == ekf.state.t_ns {
+                                ekf.propagate(Some(&cur), &later)?;
+                            }
+                        }
+                        pending = Some(cur);
+                    }
+                }
+                if epochs.contains(&ekf.state.t_ns) {
+                    at_epoch(ekf);
+                }
+            }
+            "/odometer" => {
+                let s: msg::OdometerSample = m.decode()?;
+                let Some(w) = &window else {
+                    window = Some(s.ticks);
+                    continue;
+                };
+                odo_count += 1;
+                if odo_count % 10 != 0 {
+                    continue;
+                }
+                // Tick increments over the window, positive in either direction of time.
+                let inc: Vec<i64> = s.ticks.iter().zip(w).map(|(a, b)| (a - b).abs()).collect();
+                window = Some(s.ticks);
+                let max = *inc.iter().max().unwrap();
+                let good: Vec<i64> = inc.iter().copied().filter(|&d| (d as f64) >= 0.6 * max as f64 - 2.0).collect();
+                let ds = good.iter().sum::<i64>() as f64 / good.len() as f64 * 0.003;
+                still = if max == 0 { still + 1 } else { 0 };
+                if still >= 2 {
+                    ekf.update_zero_velocity()?;
+                } else {
+                    ekf.update_odometer(ds, 0.003 / 6f64.sqrt() / (good.len() as f64).sqrt() + 0.002 * ds)?;
+                }
+            }
+            "/marker_pass" => {
+                let p: msg::MarkerPass = m.decode()?;
+                let Some(mk) = survey.get(&p.marker_id) else { continue };
+                if std::env::var("NOMARKERS").is_ok() {
+                    continue;
+                }
+                if mk.kind != MarkerKind::Marker {
+                    continue;
+                }
+                let fix = Geodetic::from_deg(mk.latitude_deg, mk.longitude_deg, mk.height_m);
+                let speed = ekf.state.vel_enu_m_s.norm();
+                let inn = ekf.update_position(
+                    &fix,
+                    &Vector3::new(mk.sigma_horizontal_m, mk.sigma_horizontal_m, mk.sigma_vertical_m),
+                    speed * 0.05,
+                )?;
+                if std::env::var("VERBOSE").is_ok() {
+                    eprintln!("{:?}: {} {} y {:.2?} nis {:.1} sig {:.2?}", ekf.direction, p.marker_id, inn.accepted, inn.y.as_slice(), inn.nis, ekf.sigmas().0.as_slice());
+                }
+                if !inn.accepted {
+                    rejected += 1;
+                    eprintln!("{:?}: rejected {} nis {:.0} y {:?} s {:?}", ekf.direction, p.marker_id, inn.nis, inn.y.as_slice(), inn.s_diag.as_slice());
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(rejected)
+}
+
+fn errors(truth: &NavState, est: &NavState) -> (f64, f64) {
+    let d = enu_from(&truth.pos, &est.pos);
+    (d.x.hypot(d.y), d.z.abs())
+}
+
+fn main() -> anyhow::Result<()> {
+    let dir = std::path::PathBuf::from(std::env::args().nth(1).expect("DIR"));
+    let survey = Survey::read_path(&dir.join("markers.csv"))?;
+    let truth: Vec<msg::NavState> = IndexedMessages::open(&dir.join("truth.mcap"), &["/truth/nav"], None, Order::Forward)?
+        .map(|m| m.and_then(|m| m.decode()))
+        .collect::<anyhow::Result<_>>()?;
+    let dep = truth.iter().position(|t| t.distance_m > 0.0).unwrap().saturating_sub(1);
+    let t0 = truth[dep].timestamp_ns;
+    let t_end = truth.last().unwrap().timestamp_ns;
+    let epochs: std::collections::BTreeSet<u64> = truth[dep..].iter().map(|t| t.timestamp_ns).collect();
+    let class = SensorClass::default();
+    let p0 = initial_variances(
+        &class,
+        Vector3::new(0.1, 0.1, 0.15),
+        0.001,
+        Vector3::new(0.01f64.to_radians(), 0.01f64.to_radians(), 0.3f64.to_radians()),
+    );
+    let mut fwd = Ekf::new(nav(&truth[dep]), &p0, Direction::Forward, FilterConfig::default()).unwrap();
+    let mut fsol: std::collections::BTreeMap<u64, (NavState, Cov9)> = Default::default();
+    let rf = pass(&dir, &survey, &mut fwd, (t0 + 1, t_end + 1), &epochs, |e| {
+        fsol.insert(e.state.t_ns, (e.state, e.nav_covariance()));
+    })?;
+    // Backward: from the forward end state, "no prior information" on the navigation errors.
+    let pb = initial_variances(
+        &class,
+        Vector3::new(10.0, 10.0, 10.0),
+        0.1,
+        Vector3::new(0.1f64.to_radians(), 0.1f64.to_radians(), 1.0f64.to_radians()),
+    );
+    let start_b = if std::env::var("TRUTHEND").is_ok() {
+        let mut s = nav(truth.last().unwrap());
+        s.t_ns = fwd.state.t_ns;
+        s
+    } else {
+        fwd.state
+    };
+    let mut bwd = Ekf::new(start_b, &pb, Direction::Backward, FilterConfig::default()).unwrap();
+    bwd.gyro_bias_rad_s = fwd.gyro_bias_rad_s + fwd.gyro_gm_rad_s;
+    bwd.accel_bias_m_s2 = fwd.accel_bias_m_s2 + fwd.accel_gm_m_s2;
+    bwd.odo_scale = fwd.odo_scale;
+    bwd.odo_mis_rad = fwd.odo_mis_rad;
+    let mut merged: Vec<(u64, NavState, NavState, NavState)> = Vec::new();
+    let rb = pass(&dir, &survey, &mut bwd, (t0, t_end + 1), &epochs, |e| {
+        let Some((f, pf)) = fsol.get(&e.state.t_ns) else { return };
+        let b = e.state;
+        let pbk = e.nav_covariance();
+        let mut d = SVector::<f64, 9>::zeros();
+        d.fixed_rows_mut::<3>(0).copy_from(&enu_from(&f.pos, &b.pos));
+        d.fixed_rows_mut::<3>(3).copy_from(&(b.vel_enu_m_s - f.vel_enu_m_s));
+        // φ_b − φ_f = −log(C_b C_fᵀ) in the phi-angle convention of the model.
+        d.fixed_rows_mut::<3>(6).copy_from(&-(b.att * f.att.inverse()).scaled_axis());
+        let Some(inv) = (pf + pbk).try_inverse() else { return };
+        let kd = pf * inv * d;
+        let s = NavState {
+            t_ns: f.t_ns,
+            pos: geodetic_at_enu(&f.pos, &Vector3::new(kd[0], kd[1], kd[2])),
+            vel_enu_m_s: f.vel_enu_m_s + Vector3::new(kd[3], kd[4], kd[5]),
+            att: UnitQuaternion::from_scaled_axis(-Vector3::new(kd[6], kd[7], kd[8])) * f.att,
+        };
+        merged.push((f.t_ns, *f, b, s));
+    })?;
+    let tmap: std::collections::BTreeMap<u64, &msg::NavState> = truth.iter().map(|t| (t.timestamp_ns, t)).collect();
+    let (mut fh, mut fv, mut bh, mut bv, mut sh, mut sv) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    for (i, (t, f, b, s)) in merged.iter().enumerate() {
+        let tr = nav(tmap[t]);
+        if std::env::var("PRINT").is_ok() && i % 300 == 0 {
+            let df = enu_from(&tr.pos, &f.pos);
+            let db = enu_from(&tr.pos, &b.pos);
+            let dh = |x: &NavState| pignav::filter::model::attitude_error(&x.dcm(), &tr.dcm()).map(|a| a.to_degrees());
+            println!("dist {:7.1} pitch {:6.1} fwd dENU {:.2?} att {:.4?} | bwd dENU {:.2?} att {:.4?}", tmap[t].distance_m, tmap[t].pitch_deg, df.as_slice(), dh(f).as_slice(), db.as_slice(), dh(b).as_slice());
+        }
+        let (a, c) = errors(&tr, f);
+        fh.push(a);
+        fv.push(c);
+        let (a, c) = errors(&tr, b);
+        bh.push(a);
+        bv.push(c);
+        let (a, c) = errors(&tr, s);
+        sh.push(a);
+        sv.push(c);
+    }
+    let show = |n: &str, h: &mut Vec<f64>, v: &mut Vec<f64>| {
+        let (ph, pv) = (Percentiles::of(h), Percentiles::of(v));
+        println!(
+            "{n:<9} horizontal 50/80/95/max {:.3} {:.3} {:.3} {:.3} m; vertical {:.3} {:.3} {:.3} {:.3} m",
+            ph.p50, ph.p80, ph.p95, ph.max, pv.p50, pv.p80, pv.p95, pv.max
+        );
+    };
+    println!("{} merged epochs; markers rejected forward {rf}, backward {rb}", merged.len());
+    show("forward", &mut fh, &mut fv);
+    show("backward", &mut bh, &mut bv);
+    show("smoothed", &mut sh, &mut sv);
+    Ok(())
+}
