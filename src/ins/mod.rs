@@ -17,11 +17,9 @@
 //! forward-then-backward run returns to its start to rounding. The vertical
 //! channel is free (undamped), as the mission brief asks.
 
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
-use crate::earth::{
-    self, Geodetic, earth_rate_enu_rad_s, geodetic_rate, gravity_enu_m_s2, transport_rate_enu_rad_s,
-};
+use crate::earth::{self, Geodetic};
 
 /// One IMU sample: raw increments over `dt_s` ending at `t_ns`.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -49,6 +47,7 @@ impl NavState {
 
 /// Coning-corrected body rotation vector and rotation/sculling-corrected
 /// velocity increment of sample `cur`, using the sample before it.
+#[inline]
 pub fn compensate(prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> (Vector3<f64>, Vector3<f64>) {
     let (a, v) = (cur.dtheta_rad, cur.dv_m_s);
     let mut phi = a;
@@ -60,47 +59,130 @@ pub fn compensate(prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> (Vector3<f
     (phi, dv)
 }
 
+/// Rotation vector → unit quaternion. For the small angles of one IMU
+/// interval (|v| < 1e-3 rad) a series is used: the first omitted terms are
+/// |v|⁶/46080 and |v|⁶/645120, below 1e-22, so it equals
+/// `UnitQuaternion::from_scaled_axis` to rounding without sqrt, sin or cos.
+#[inline]
 fn rot(v: Vector3<f64>) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_scaled_axis(v)
-}
-
-fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    v.cross_matrix()
-}
-
-/// Mid-interval nav-frame quantities between two states.
-struct Mid {
-    zeta: Vector3<f64>,
-    /// g − (2ω_ie + ω_en) × v at mid-interval, m/s².
-    accel_m_s2: Vector3<f64>,
-    vel: Vector3<f64>,
-    pos: Geodetic,
-}
-
-fn midpoint(a: &NavState, b_pos: &Geodetic, b_vel: &Vector3<f64>, dt_s: f64) -> Mid {
-    let vel = 0.5 * (a.vel_enu_m_s + b_vel);
-    let pos = Geodetic {
-        lat_rad: 0.5 * (a.pos.lat_rad + b_pos.lat_rad),
-        lon_rad: 0.5 * (a.pos.lon_rad + b_pos.lon_rad),
-        height_m: 0.5 * (a.pos.height_m + b_pos.height_m),
-    };
-    let w_ie = earth_rate_enu_rad_s(pos.lat_rad);
-    let w_en = transport_rate_enu_rad_s(&pos, &vel);
-    Mid {
-        zeta: (w_ie + w_en) * dt_s,
-        accel_m_s2: gravity_enu_m_s2(pos.lat_rad, pos.height_m) - (2.0 * w_ie + w_en).cross(&vel),
-        vel,
-        pos,
+    let t2 = v.norm_squared();
+    if t2 < 1e-6 {
+        // cos(θ/2) = 1 − θ²/8 + θ⁴/384; sin(θ/2)/θ = 1/2 − θ²/48 + θ⁴/3840.
+        let w = 1.0 - t2 * (1.0 / 8.0 - t2 * (1.0 / 384.0));
+        let k = 0.5 - t2 * (1.0 / 48.0 - t2 * (1.0 / 3840.0));
+        UnitQuaternion::new_unchecked(Quaternion::new(w, k * v.x, k * v.y, k * v.z))
+    } else {
+        UnitQuaternion::from_scaled_axis(v)
     }
 }
 
-fn advance_pos(p: &Geodetic, mid: &Mid, dt_s: f64) -> Geodetic {
-    let r = geodetic_rate(&mid.pos, &mid.vel) * dt_s;
-    Geodetic {
-        lat_rad: p.lat_rad + r.x,
-        lon_rad: p.lon_rad + r.y,
-        height_m: p.height_m + r.z,
+/// Renormalizes a quaternion that is unit to within rounding of a few
+/// products: q (3 − |q|²)/2, the first-order Newton step for 1/|q|, whose
+/// error is O((|q|² − 1)²) ≈ 1e-32, so no sqrt or division per step.
+#[inline]
+fn renormalize(q: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    let q = q.into_inner();
+    let n2 = q.norm_squared();
+    if (n2 - 1.0).abs() < 1e-8 {
+        UnitQuaternion::new_unchecked(q * (1.5 - 0.5 * n2))
+    } else {
+        UnitQuaternion::new_normalize(q)
     }
+}
+
+/// sin and cos of `lat + d` from those of `lat`, for the tiny latitude change
+/// within one step (|d| < 1e-6 rad, i.e. 6 m): the series to d² is exact to
+/// rounding (the omitted d³/6 < 2e-19); otherwise evaluated directly.
+#[inline]
+fn sin_cos_near(lat: f64, sin: f64, cos: f64, d: f64) -> (f64, f64) {
+    if d.abs() < 1e-6 {
+        let h = 0.5 * d * d;
+        (sin + cos * d - sin * h, cos - sin * d - cos * h)
+    } else {
+        (lat + d).sin_cos()
+    }
+}
+
+/// The position-dependent Earth terms at one (mid-interval) position, with
+/// one sqrt and a few divisions; the same formulas as `crate::earth`
+/// (WGS84 radii, Somigliana gravity with the height terms, Earth rate), with
+/// sin/cos of latitude given.
+#[derive(Clone, Copy)]
+struct EarthAt {
+    w_ie: Vector3<f64>,
+    g: Vector3<f64>,
+    /// 1/(M + h).
+    inv_rm: f64,
+    /// 1/(N + h).
+    inv_rn: f64,
+    /// tan φ/(N + h).
+    tan_inv_rn: f64,
+    /// 1/((N + h) cos φ).
+    inv_rn_cos: f64,
+}
+
+impl EarthAt {
+    #[inline]
+    fn new(pos: Geodetic, sin: f64, cos: f64) -> Self {
+        use crate::earth::{A_M, E2, F, GAMMA_E_M_S2, M_GRAV, OMEGA_IE_RAD_S, SOMIGLIANA_K};
+        let s2 = sin * sin;
+        let h = pos.height_m;
+        // r = 1/√(1 − e² sin²φ): N = a r, M = a (1 − e²) r³.
+        let r = 1.0 / (1.0 - E2 * s2).sqrt();
+        let rn = A_M * r + h;
+        let rm = A_M * (1.0 - E2) * (r * r * r) + h;
+        let gamma = GAMMA_E_M_S2 * (1.0 + SOMIGLIANA_K * s2) * r;
+        let g = gamma
+            * (1.0 - 2.0 / A_M * (1.0 + F + M_GRAV - 2.0 * F * s2) * h + 3.0 * h * h / (A_M * A_M));
+        let inv_rn = 1.0 / rn;
+        let inv_rn_cos = 1.0 / (rn * cos);
+        Self {
+            w_ie: Vector3::new(0.0, OMEGA_IE_RAD_S * cos, OMEGA_IE_RAD_S * sin),
+            g: Vector3::new(0.0, -8.08e-9 * h * (2.0 * sin * cos), -g),
+            inv_rm: 1.0 / rm,
+            inv_rn,
+            tan_inv_rn: sin * inv_rn_cos,
+            inv_rn_cos,
+        }
+    }
+
+    /// The terms at the midpoint of `base` and `b` (lat, lon and height
+    /// averaged), with sin/cos from those of `base.lat_rad`.
+    #[inline]
+    fn mid(base: &Geodetic, sin: f64, cos: f64, b: &Geodetic) -> Self {
+        let pos = Geodetic {
+            lat_rad: 0.5 * (base.lat_rad + b.lat_rad),
+            lon_rad: 0.5 * (base.lon_rad + b.lon_rad),
+            height_m: 0.5 * (base.height_m + b.height_m),
+        };
+        let (s, c) = sin_cos_near(base.lat_rad, sin, cos, pos.lat_rad - base.lat_rad);
+        Self::new(pos, s, c)
+    }
+
+    /// ζ = (ω_ie + ω_en) Δt and g − (2ω_ie + ω_en) × v for the mid velocity `vel`.
+    #[inline]
+    fn rates(&self, vel: &Vector3<f64>, dt_s: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let w_en = Vector3::new(
+            -vel.y * self.inv_rm,
+            vel.x * self.inv_rn,
+            vel.x * self.tan_inv_rn,
+        );
+        let zeta = (self.w_ie + w_en) * dt_s;
+        let accel = self.g - (2.0 * self.w_ie + w_en).cross(vel);
+        (zeta, accel)
+    }
+
+    /// Geodetic position change over `dt_s` at mid velocity `vel` (Groves eq. 2.111).
+    #[inline]
+    fn pos_increment(&self, vel: &Vector3<f64>, dt_s: f64) -> Vector3<f64> {
+        Vector3::new(vel.y * self.inv_rm, vel.x * self.inv_rn_cos, vel.z) * dt_s
+    }
+}
+
+/// (I − ½[ζ×]) u.
+#[inline]
+fn rotate_half_back(zeta: &Vector3<f64>, u: &Vector3<f64>) -> Vector3<f64> {
+    u - 0.5 * zeta.cross(u)
 }
 
 /// Number of predictor–corrector passes for the mid-interval quantities.
@@ -108,51 +190,75 @@ const PASSES: usize = 2;
 
 /// Forward step: state at t_{k−1} and sample k (with sample k−1 for the
 /// coning/sculling terms) → state at t_k.
+///
+/// Each pass evaluates the Earth terms once at the mid position of the
+/// pass (the start position in the predictor), and the velocity-dependent
+/// rates twice (before and after the velocity update); sin/cos of the mid
+/// latitude come from those of the start latitude by a series exact to
+/// rounding, so one `sin_cos` per step.
 pub fn step_forward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> NavState {
     let (phi, dv_b) = compensate(prev, cur);
     let dt = cur.dt_s;
-    let c0 = s.dcm();
+    let (sin0, cos0) = s.pos.lat_rad.sin_cos();
+    // C_b^n(k−1) Δv^b, the same in every pass.
+    let u = s.att * dv_b;
     let mut pos = s.pos;
     let mut vel = s.vel_enu_m_s;
     let mut zeta = Vector3::zeros();
     // Predictor: mid quantities from the start state; corrector: from the prediction.
     for pass in 0..PASSES {
-        let mid = if pass == 0 {
-            midpoint(s, &s.pos, &s.vel_enu_m_s, dt)
+        let e = if pass == 0 {
+            EarthAt::new(s.pos, sin0, cos0)
         } else {
-            midpoint(s, &pos, &vel, dt)
+            EarthAt::mid(&s.pos, sin0, cos0, &pos)
         };
-        let dv_n = (Matrix3::identity() - 0.5 * skew(&mid.zeta)) * c0 * dv_b;
-        vel = s.vel_enu_m_s + dv_n + mid.accel_m_s2 * dt;
-        let mid = midpoint(s, &pos, &vel, dt);
-        pos = advance_pos(&s.pos, &mid, dt);
-        zeta = mid.zeta;
+        let mid_vel = 0.5 * (s.vel_enu_m_s + vel);
+        let (z, accel) = e.rates(&mid_vel, dt);
+        vel = s.vel_enu_m_s + rotate_half_back(&z, &u) + accel * dt;
+        let mid_vel = 0.5 * (s.vel_enu_m_s + vel);
+        let (z, _) = e.rates(&mid_vel, dt);
+        let r = e.pos_increment(&mid_vel, dt);
+        pos = Geodetic {
+            lat_rad: s.pos.lat_rad + r.x,
+            lon_rad: s.pos.lon_rad + r.y,
+            height_m: s.pos.height_m + r.z,
+        };
+        zeta = z;
     }
     let att = rot(-zeta) * s.att * rot(phi);
     NavState {
         t_ns: cur.t_ns,
         pos,
         vel_enu_m_s: vel,
-        att: UnitQuaternion::new_normalize(att.into_inner()),
+        att: renormalize(att),
     }
 }
 
 /// Backward step: state at t_k and sample k (with sample k−1, as the forward
-/// step used it) → state at t_{k−1}. The inverse of `step_forward`.
+/// step used it) → state at t_{k−1}. The inverse of `step_forward`, with the
+/// same Earth-term formulas.
 pub fn step_backward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> NavState {
     let (phi, dv_b) = compensate(prev, cur);
     let dt = cur.dt_s;
     let t_prev = cur.t_ns.saturating_sub((dt * 1e9).round() as u64);
+    let (sin1, cos1) = s.pos.lat_rad.sin_cos();
+    // C_b^n(k) with the body rotation undone, the same in every iteration.
+    let att_b = s.att * rot(-phi);
     // Fixed-point iteration on the start state (pos0, vel0, att0) so that the
     // forward equations map it onto `s`.
     let mut start = NavState { t_ns: t_prev, ..*s };
-    for _ in 0..PASSES + 1 {
-        let mid = midpoint(&start, &s.pos, &s.vel_enu_m_s, dt);
-        let att0 = rot(mid.zeta) * s.att * rot(-phi);
-        let c0 = *att0.to_rotation_matrix().matrix();
-        let dv_n = (Matrix3::identity() - 0.5 * skew(&mid.zeta)) * c0 * dv_b;
-        let vel0 = s.vel_enu_m_s - dv_n - mid.accel_m_s2 * dt;
-        let r = geodetic_rate(&mid.pos, &mid.vel) * dt;
+    for it in 0..PASSES + 1 {
+        let e = if it == 0 {
+            EarthAt::new(s.pos, sin1, cos1)
+        } else {
+            EarthAt::mid(&s.pos, sin1, cos1, &start.pos)
+        };
+        let mid_vel = 0.5 * (start.vel_enu_m_s + s.vel_enu_m_s);
+        let (zeta, accel) = e.rates(&mid_vel, dt);
+        let att0 = rot(zeta) * att_b;
+        let dv_n = rotate_half_back(&zeta, &(att0 * dv_b));
+        let vel0 = s.vel_enu_m_s - dv_n - accel * dt;
+        let r = e.pos_increment(&mid_vel, dt);
         start = NavState {
             t_ns: t_prev,
             pos: Geodetic {
@@ -161,7 +267,7 @@ pub fn step_backward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncreme
                 height_m: s.pos.height_m - r.z,
             },
             vel_enu_m_s: vel0,
-            att: UnitQuaternion::new_normalize(att0.into_inner()),
+            att: renormalize(att0),
         };
     }
     start
@@ -210,6 +316,7 @@ pub fn position_difference_m(a: &Geodetic, b: &Geodetic) -> (f64, f64) {
 mod tests {
     use super::*;
     use crate::earth::attitude::{Euler, quat_from_euler};
+    use crate::earth::{earth_rate_enu_rad_s, gravity_enu_m_s2};
 
     /// Exact increments of a body at rest on the Earth (perfect IMU).
     fn stationary_sample(
