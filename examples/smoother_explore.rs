@@ -47,7 +47,12 @@ fn pass(
     let mut odo_count = 0;
     let mut still = 0;
     let mut rejected = 0;
-    for m in IndexedMessages::open(&dir.join("run.mcap"), &["/imu", "/odometer", "/marker_pass"], Some(range), order)? {
+    for m in IndexedMessages::open(
+        &dir.join("run.mcap"),
+        &["/imu", "/odometer", "/marker_pass"],
+        Some(range),
+        order,
+    )? {
         let m = m?;
         match m.channel.topic.as_str() {
             "/imu" => {
@@ -91,18 +96,27 @@ fn pass(
                 let inc: Vec<i64> = s.ticks.iter().zip(w).map(|(a, b)| (a - b).abs()).collect();
                 window = Some(s.ticks);
                 let max = *inc.iter().max().unwrap();
-                let good: Vec<i64> = inc.iter().copied().filter(|&d| (d as f64) >= 0.6 * max as f64 - 2.0).collect();
+                let good: Vec<i64> = inc
+                    .iter()
+                    .copied()
+                    .filter(|&d| (d as f64) >= 0.6 * max as f64 - 2.0)
+                    .collect();
                 let ds = good.iter().sum::<i64>() as f64 / good.len() as f64 * 0.003;
                 still = if max == 0 { still + 1 } else { 0 };
                 if still >= 2 {
                     ekf.update_zero_velocity()?;
                 } else {
-                    ekf.update_odometer(ds, 0.003 / 6f64.sqrt() / (good.len() as f64).sqrt() + 0.002 * ds)?;
+                    ekf.update_odometer(
+                        ds,
+                        0.003 / 6f64.sqrt() / (good.len() as f64).sqrt() + 0.002 * ds,
+                    )?;
                 }
             }
             "/marker_pass" => {
                 let p: msg::MarkerPass = m.decode()?;
-                let Some(mk) = survey.get(&p.marker_id) else { continue };
+                let Some(mk) = survey.get(&p.marker_id) else {
+                    continue;
+                };
                 if std::env::var("NOMARKERS").is_ok() {
                     continue;
                 }
@@ -113,15 +127,34 @@ fn pass(
                 let speed = ekf.state.vel_enu_m_s.norm();
                 let inn = ekf.update_position(
                     &fix,
-                    &Vector3::new(mk.sigma_horizontal_m, mk.sigma_horizontal_m, mk.sigma_vertical_m),
+                    &Vector3::new(
+                        mk.sigma_horizontal_m,
+                        mk.sigma_horizontal_m,
+                        mk.sigma_vertical_m,
+                    ),
                     speed * 0.05,
                 )?;
                 if std::env::var("VERBOSE").is_ok() {
-                    eprintln!("{:?}: {} {} y {:.2?} nis {:.1} sig {:.2?}", ekf.direction, p.marker_id, inn.accepted, inn.y.as_slice(), inn.nis, ekf.sigmas().0.as_slice());
+                    eprintln!(
+                        "{:?}: {} {} y {:.2?} nis {:.1} sig {:.2?}",
+                        ekf.direction,
+                        p.marker_id,
+                        inn.accepted,
+                        inn.y.as_slice(),
+                        inn.nis,
+                        ekf.sigmas().0.as_slice()
+                    );
                 }
                 if !inn.accepted {
                     rejected += 1;
-                    eprintln!("{:?}: rejected {} nis {:.0} y {:?} s {:?}", ekf.direction, p.marker_id, inn.nis, inn.y.as_slice(), inn.s_diag.as_slice());
+                    eprintln!(
+                        "{:?}: rejected {} nis {:.0} y {:?} s {:?}",
+                        ekf.direction,
+                        p.marker_id,
+                        inn.nis,
+                        inn.y.as_slice(),
+                        inn.s_diag.as_slice()
+                    );
                 }
             }
             _ => {}
@@ -138,21 +171,41 @@ fn errors(truth: &NavState, est: &NavState) -> (f64, f64) {
 fn main() -> anyhow::Result<()> {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).expect("DIR"));
     let survey = Survey::read_path(&dir.join("markers.csv"))?;
-    let truth: Vec<msg::NavState> = IndexedMessages::open(&dir.join("truth.mcap"), &["/truth/nav"], None, Order::Forward)?
-        .map(|m| m.and_then(|m| m.decode()))
-        .collect::<anyhow::Result<_>>()?;
-    let dep = truth.iter().position(|t| t.distance_m > 0.0).unwrap().saturating_sub(1);
+    let truth: Vec<msg::NavState> = IndexedMessages::open(
+        &dir.join("truth.mcap"),
+        &["/truth/nav"],
+        None,
+        Order::Forward,
+    )?
+    .map(|m| m.and_then(|m| m.decode()))
+    .collect::<anyhow::Result<_>>()?;
+    let dep = truth
+        .iter()
+        .position(|t| t.distance_m > 0.0)
+        .unwrap()
+        .saturating_sub(1);
     let t0 = truth[dep].timestamp_ns;
     let t_end = truth.last().unwrap().timestamp_ns;
-    let epochs: std::collections::BTreeSet<u64> = truth[dep..].iter().map(|t| t.timestamp_ns).collect();
+    let epochs: std::collections::BTreeSet<u64> =
+        truth[dep..].iter().map(|t| t.timestamp_ns).collect();
     let class = SensorClass::default();
     let p0 = initial_variances(
         &class,
         Vector3::new(0.1, 0.1, 0.15),
         0.001,
-        Vector3::new(0.01f64.to_radians(), 0.01f64.to_radians(), 0.3f64.to_radians()),
+        Vector3::new(
+            0.01f64.to_radians(),
+            0.01f64.to_radians(),
+            0.3f64.to_radians(),
+        ),
     );
-    let mut fwd = Ekf::new(nav(&truth[dep]), &p0, Direction::Forward, FilterConfig::default()).unwrap();
+    let mut fwd = Ekf::new(
+        nav(&truth[dep]),
+        &p0,
+        Direction::Forward,
+        FilterConfig::default(),
+    )
+    .unwrap();
     let mut fsol: std::collections::BTreeMap<u64, (NavState, Cov9)> = Default::default();
     let rf = pass(&dir, &survey, &mut fwd, (t0 + 1, t_end + 1), &epochs, |e| {
         fsol.insert(e.state.t_ns, (e.state, e.nav_covariance()));
@@ -162,7 +215,11 @@ fn main() -> anyhow::Result<()> {
         &class,
         Vector3::new(10.0, 10.0, 10.0),
         0.1,
-        Vector3::new(0.1f64.to_radians(), 0.1f64.to_radians(), 1.0f64.to_radians()),
+        Vector3::new(
+            0.1f64.to_radians(),
+            0.1f64.to_radians(),
+            1.0f64.to_radians(),
+        ),
     );
     let start_b = if std::env::var("TRUTHEND").is_ok() {
         let mut s = nav(truth.last().unwrap());
@@ -178,15 +235,22 @@ fn main() -> anyhow::Result<()> {
     bwd.odo_mis_rad = fwd.odo_mis_rad;
     let mut merged: Vec<(u64, NavState, NavState, NavState)> = Vec::new();
     let rb = pass(&dir, &survey, &mut bwd, (t0, t_end + 1), &epochs, |e| {
-        let Some((f, pf)) = fsol.get(&e.state.t_ns) else { return };
+        let Some((f, pf)) = fsol.get(&e.state.t_ns) else {
+            return;
+        };
         let b = e.state;
         let pbk = e.nav_covariance();
         let mut d = SVector::<f64, 9>::zeros();
-        d.fixed_rows_mut::<3>(0).copy_from(&enu_from(&f.pos, &b.pos));
-        d.fixed_rows_mut::<3>(3).copy_from(&(b.vel_enu_m_s - f.vel_enu_m_s));
+        d.fixed_rows_mut::<3>(0)
+            .copy_from(&enu_from(&f.pos, &b.pos));
+        d.fixed_rows_mut::<3>(3)
+            .copy_from(&(b.vel_enu_m_s - f.vel_enu_m_s));
         // φ_b − φ_f = −log(C_b C_fᵀ) in the phi-angle convention of the model.
-        d.fixed_rows_mut::<3>(6).copy_from(&-(b.att * f.att.inverse()).scaled_axis());
-        let Some(inv) = (pf + pbk).try_inverse() else { return };
+        d.fixed_rows_mut::<3>(6)
+            .copy_from(&-(b.att * f.att.inverse()).scaled_axis());
+        let Some(inv) = (pf + pbk).try_inverse() else {
+            return;
+        };
         let kd = pf * inv * d;
         let s = NavState {
             t_ns: f.t_ns,
@@ -196,15 +260,27 @@ fn main() -> anyhow::Result<()> {
         };
         merged.push((f.t_ns, *f, b, s));
     })?;
-    let tmap: std::collections::BTreeMap<u64, &msg::NavState> = truth.iter().map(|t| (t.timestamp_ns, t)).collect();
-    let (mut fh, mut fv, mut bh, mut bv, mut sh, mut sv) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let tmap: std::collections::BTreeMap<u64, &msg::NavState> =
+        truth.iter().map(|t| (t.timestamp_ns, t)).collect();
+    let (mut fh, mut fv, mut bh, mut bv, mut sh, mut sv) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
     for (i, (t, f, b, s)) in merged.iter().enumerate() {
         let tr = nav(tmap[t]);
         if std::env::var("PRINT").is_ok() && i % 300 == 0 {
             let df = enu_from(&tr.pos, &f.pos);
             let db = enu_from(&tr.pos, &b.pos);
-            let dh = |x: &NavState| pignav::filter::model::attitude_error(&x.dcm(), &tr.dcm()).map(|a| a.to_degrees());
-            println!("dist {:7.1} pitch {:6.1} fwd dENU {:.2?} att {:.4?} | bwd dENU {:.2?} att {:.4?}", tmap[t].distance_m, tmap[t].pitch_deg, df.as_slice(), dh(f).as_slice(), db.as_slice(), dh(b).as_slice());
+            let dh = |x: &NavState| {
+                pignav::filter::model::attitude_error(&x.dcm(), &tr.dcm()).map(|a| a.to_degrees())
+            };
+            println!(
+                "dist {:7.1} pitch {:6.1} fwd dENU {:.2?} att {:.4?} | bwd dENU {:.2?} att {:.4?}",
+                tmap[t].distance_m,
+                tmap[t].pitch_deg,
+                df.as_slice(),
+                dh(f).as_slice(),
+                db.as_slice(),
+                dh(b).as_slice()
+            );
         }
         let (a, c) = errors(&tr, f);
         fh.push(a);
@@ -223,7 +299,10 @@ fn main() -> anyhow::Result<()> {
             ph.p50, ph.p80, ph.p95, ph.max, pv.p50, pv.p80, pv.p95, pv.max
         );
     };
-    println!("{} merged epochs; markers rejected forward {rf}, backward {rb}", merged.len());
+    println!(
+        "{} merged epochs; markers rejected forward {rf}, backward {rb}",
+        merged.len()
+    );
     show("forward", &mut fh, &mut fv);
     show("backward", &mut bh, &mut bv);
     show("smoothed", &mut sh, &mut sv);

@@ -13,13 +13,13 @@
 use nalgebra::{Matrix3, RowSVector, SMatrix, SVector, UnitQuaternion, Vector3};
 
 use super::model::{
-    self, ATT, BA_CONST, BA_GM, BG_CONST, BG_GM, Linearization, N, ODO_MIS, ODO_SCALE, POS, SensorClass,
-    StateVec, VEL,
+    self, ATT, BA_CONST, BA_GM, BG_CONST, BG_GM, Linearization, N, ODO_MIS, ODO_SCALE, POS,
+    SensorClass, StateVec, VEL,
 };
 use super::ud::UdCovariance;
 use crate::earth::{
-    Geodetic, earth_rate_enu_rad_s, meridian_radius_m, normal_gravity_m_s2, prime_vertical_radius_m,
-    transport_rate_enu_rad_s,
+    Geodetic, earth_rate_enu_rad_s, meridian_radius_m, normal_gravity_m_s2,
+    prime_vertical_radius_m, transport_rate_enu_rad_s,
 };
 use crate::ins::{ImuIncrement, NavState, step_backward, step_forward};
 
@@ -101,7 +101,12 @@ fn put_row<const M: usize>(h: &SMatrix<f64, M, N>, i: usize) -> RowSVector<f64, 
 }
 
 impl Ekf {
-    pub fn new(state: NavState, variances: &StateVec, direction: Direction, cfg: FilterConfig) -> Option<Self> {
+    pub fn new(
+        state: NavState,
+        variances: &StateVec,
+        direction: Direction,
+        cfg: FilterConfig,
+    ) -> Option<Self> {
         Some(Self {
             state,
             direction,
@@ -140,7 +145,11 @@ impl Ekf {
     /// backward, they arrive in reverse order and `cur` ends at the current
     /// state time. `prev` is always the sample before `cur` in time (the
     /// coning and sculling terms of both directions use the same pair).
-    pub fn propagate(&mut self, prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> anyhow::Result<()> {
+    pub fn propagate(
+        &mut self,
+        prev: Option<&ImuIncrement>,
+        cur: &ImuIncrement,
+    ) -> anyhow::Result<()> {
         let c = self.compensate(cur);
         let p = prev.map(|p| self.compensate(p));
         let v0_b = self.state.att.inverse() * self.state.vel_enu_m_s;
@@ -172,7 +181,8 @@ impl Ekf {
             w_ie_n_rad_s: earth_rate_enu_rad_s(s.pos.lat_rad),
             w_en_n_rad_s: transport_rate_enu_rad_s(&s.pos, &s.vel_enu_m_s),
             gravity_m_s2: normal_gravity_m_s2(s.pos.lat_rad, s.pos.height_m),
-            radius_m: (meridian_radius_m(s.pos.lat_rad) * prime_vertical_radius_m(s.pos.lat_rad)).sqrt()
+            radius_m: (meridian_radius_m(s.pos.lat_rad) * prime_vertical_radius_m(s.pos.lat_rad))
+                .sqrt()
                 + s.pos.height_m,
         }
     }
@@ -201,9 +211,9 @@ impl Ekf {
             }
         };
         let q = model::process_noise(&self.cfg.class, dt);
-        self.p
-            .time_update(&phi, &q)
-            .map_err(|e| anyhow::anyhow!("covariance time update at t={} ns: {e:?}", self.state.t_ns))?;
+        self.p.time_update(&phi, &q).map_err(|e| {
+            anyhow::anyhow!("covariance time update at t={} ns: {e:?}", self.state.t_ns)
+        })?;
         self.cov_dt_s = 0.0;
         self.cov_dv_b = Vector3::zeros();
         Ok(())
@@ -256,9 +266,9 @@ impl Ekf {
         let accepted = gate_nis.is_none_or(|g| nis <= g);
         if accepted {
             let mut dx = StateVec::zeros();
-            self.p
-                .update_vector(&mut dx, h, r_diag, y)
-                .map_err(|e| anyhow::anyhow!("measurement update at t={} ns: {e:?}", self.state.t_ns))?;
+            self.p.update_vector(&mut dx, h, r_diag, y).map_err(|e| {
+                anyhow::anyhow!("measurement update at t={} ns: {e:?}", self.state.t_ns)
+            })?;
             self.feedback(&dx);
         }
         Ok(Innovation {
@@ -273,7 +283,11 @@ impl Ekf {
     /// window since the previous odometer update: `ds_m` is the path length
     /// the odometer measured in it (direction-independent, ≥ 0), with 1σ
     /// `ds_sigma_m` (quantization and wheel disagreement).
-    pub fn update_odometer(&mut self, ds_m: f64, ds_sigma_m: f64) -> anyhow::Result<Option<Innovation<3>>> {
+    pub fn update_odometer(
+        &mut self,
+        ds_m: f64,
+        ds_sigma_m: f64,
+    ) -> anyhow::Result<Option<Innovation<3>>> {
         let t = self.odo_dt_s;
         if t <= 0.0 {
             return Ok(None);
@@ -337,7 +351,12 @@ impl Ekf {
             .ok_or_else(|| anyhow::anyhow!("marker covariance not invertible"))?;
         let h = l_inv * model::position_h();
         let y_bar = l_inv * y;
-        let mut inn = self.update(&h, &SVector::<f64, 3>::repeat(1.0), &y_bar, Some(self.cfg.gate_chi2_3dof))?;
+        let mut inn = self.update(
+            &h,
+            &SVector::<f64, 3>::repeat(1.0),
+            &y_bar,
+            Some(self.cfg.gate_chi2_3dof),
+        )?;
         inn.y = y;
         Ok(inn)
     }
@@ -345,7 +364,10 @@ impl Ekf {
     /// Covariance of the navigation errors (δr ENU m, δv m/s, φ rad): the
     /// block the forward–backward merge combines.
     pub fn nav_covariance(&self) -> SMatrix<f64, 9, 9> {
-        self.p.covariance().fixed_view::<9, 9>(POS, POS).into_owned()
+        self.p
+            .covariance()
+            .fixed_view::<9, 9>(POS, POS)
+            .into_owned()
     }
 
     /// 1σ position (E, N, U, m) and attitude (about E, N, U, rad) uncertainty.

@@ -7,7 +7,8 @@
 //!   φ_k = Δθ_k + (1/12) Δθ_{k-1} × Δθ_k (Titterton & Weston eq. 11.27; Savage 1998);
 //! - specific-force velocity increment with rotation and two-sample sculling
 //!   corrections Δv_k + ½ Δθ_k × Δv_k + (1/12)(Δθ_{k-1} × Δv_k + Δv_{k-1} × Δθ_k)
-//!   (Savage 1998 eq. 25 in its two-sample form);
+//!   (Savage 1998 eq. 25 in its two-sample form), plus the third-order
+//!   rotation term (1/6) Δθ_k × (Δθ_k × Δv_k) (exact for a constant rate);
 //! - nav-frame rotation ζ = (ω_ie + ω_en) Δt at mid-interval,
 //!   Δv^n = (I − ½[ζ×]) C_b^n(k−1) Δv^b plus (g − (2ω_ie + ω_en) × v) Δt (Groves eq. 5.53);
 //! - position by the mid-interval velocity and radii (second order);
@@ -51,7 +52,10 @@ impl NavState {
 pub fn compensate(prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> (Vector3<f64>, Vector3<f64>) {
     let (a, v) = (cur.dtheta_rad, cur.dv_m_s);
     let mut phi = a;
-    let mut dv = v + 0.5 * a.cross(&v);
+    // Rotation compensation to third order: for a constant rate and body-fixed
+    // specific force, ∫C(t) f dt = Δv + ½Δθ×Δv + (1/6)Δθ×(Δθ×Δv) exactly to
+    // O(Δθ³); the third-order term matters in 3 D elbows at speed (ω ≈ 2 rad/s).
+    let mut dv = v + 0.5 * a.cross(&v) + a.cross(&a.cross(&v)) / 6.0;
     if let Some(p) = prev {
         phi += p.dtheta_rad.cross(&a) / 12.0;
         dv += (p.dtheta_rad.cross(&v) + p.dv_m_s.cross(&a)) / 12.0;
