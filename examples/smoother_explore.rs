@@ -70,10 +70,10 @@ fn pass(
                     }
                     Direction::Backward => {
                         // Interval of `later` is integrated once its predecessor `cur` is known.
-                        if let Some(later) = pending {
-                            if later.t_ns == ekf.state.t_ns {
-                                ekf.propagate(Some(&cur), &later)?;
-                            }
+                        if let Some(later) = pending
+                            && later.t_ns == ekf.state.t_ns
+                        {
+                            ekf.propagate(Some(&cur), &later)?;
                         }
                         pending = Some(cur);
                     }
