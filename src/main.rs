@@ -74,10 +74,16 @@ enum Command {
         /// Output file (default RUN.nav.mcap beside the input).
         #[arg(short = 'o', long = "output")]
         output: Option<PathBuf>,
-        /// Corrections used. Only `none` (free inertial from the alignment) exists so far;
-        /// odometer and marker aiding come with the integrated filter.
-        #[arg(long, value_enum)]
+        /// Corrections used: `full` (odometer, zero velocity, markers; forward and backward,
+        /// merged), `odometer` (no markers), `none` (free inertial from the alignment).
+        #[arg(long, value_enum, default_value = "full")]
         aiding: pignav::pipeline::process::Aiding,
+        /// Also write the forward and backward solutions (/nav/forward, /nav/backward).
+        #[arg(long)]
+        diagnostics: bool,
+        /// 1-sigma uncertainty of a recorded marker pass time, s.
+        #[arg(long, default_value_t = 0.05)]
+        pass_time_sigma_s: f64,
         /// Rate of /nav/smoothed and /nav/pose, Hz.
         #[arg(long, default_value_t = 10.0)]
         rate_hz: f64,
@@ -144,12 +150,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             markers,
             output,
             aiding,
+            diagnostics,
+            pass_time_sigma_s,
             rate_hz,
             force,
             quiet,
         } => {
             let opts = pignav::pipeline::process::ProcessOptions {
                 aiding,
+                diagnostics,
+                pass_time_sigma_s,
                 rate_hz,
                 force,
                 quiet,
@@ -159,13 +169,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if !quiet {
                 eprintln!(
                     "process: aligned roll {:.4} deg, pitch {:.4} deg, heading {:.4} deg ({}); \
-                     {} epochs, {:.3} km -> {}",
+                     {} epochs, {:.3} km, markers used {}, rejected {}, {} warnings -> {}",
                     s.alignment.roll_deg,
                     s.alignment.pitch_deg,
                     s.alignment.heading_deg,
                     s.alignment.heading_source,
                     s.nav_epochs,
                     s.distance_m / 1000.0,
+                    s.markers_used,
+                    s.markers_rejected,
+                    s.warnings,
                     s.output.display()
                 );
             }

@@ -162,11 +162,11 @@ fn bad_inputs_are_clear_errors() {
         "--markers",
         bad.to_str().unwrap(),
         "--aiding",
-        "full",
+        "bogus",
     ]);
     assert_eq!(
         r.status.code(),
         Some(2),
-        "an aiding mode that does not exist yet is a usage error"
+        "an unknown aiding mode is a usage error"
     );
 }

@@ -60,6 +60,9 @@ pub struct SensorClass {
     /// Odometer scale factor 1σ (dimensionless) and misalignment 1σ, rad.
     pub odo_scale: f64,
     pub odo_misalignment_rad: f64,
+    /// Random walk of the odometer scale, 1/√s, and of its axis, rad/√s.
+    pub odo_scale_rw_per_sqrt_s: f64,
+    pub odo_misalignment_rw_rad_sqrt_s: f64,
 }
 
 impl Default for SensorClass {
@@ -73,10 +76,19 @@ impl Default for SensorClass {
             gyro_gm_rad_s: 0.01 * deg_h,
             gyro_gm_tau_s: 3600.0,
             accel_bias_m_s2: 100.0 * ug,
-            accel_gm_m_s2: 20.0 * ug,
-            accel_gm_tau_s: 1800.0,
+            // The datasheet's 20 µg / 30 min instability, widened to 150 µg / 10 min:
+            // the model has no accelerometer scale-factor or misalignment states,
+            // and with the tool rolling a turn per 2 km, 100-200 ppm of scale and
+            // 20" of misalignment act on gravity as a bias of ~150 µg that changes
+            // over minutes. Measured on simulated runs: V80 0.17 -> 0.11 m.
+            accel_gm_m_s2: 150.0 * ug,
+            accel_gm_tau_s: 600.0,
             odo_scale: 0.003,
             odo_misalignment_rad: 0.5f64.to_radians(),
+            // Zero by measurement: a random walk of 1e-4/√s made 1000 m-spacing
+            // runs worse (H80 0.15 -> 0.22 m); kept as a knob.
+            odo_scale_rw_per_sqrt_s: 0.0,
+            odo_misalignment_rw_rad_sqrt_s: 0.0,
         }
     }
 }
@@ -147,6 +159,11 @@ pub fn process_noise(class: &SensorClass, dt_s: f64) -> StateVec {
         q[BG_GM + i] = 2.0 * class.gyro_gm_rad_s.powi(2) / class.gyro_gm_tau_s * dt_s;
         q[BA_GM + i] = 2.0 * class.accel_gm_m_s2.powi(2) / class.accel_gm_tau_s * dt_s;
     }
+    // The effective odometer scale and axis wander: a wheel left out changes the
+    // mean's scale, wear and debris change a wheel's radius. Random walks.
+    q[ODO_SCALE] = class.odo_scale_rw_per_sqrt_s.powi(2) * dt_s;
+    q[ODO_MIS] = class.odo_misalignment_rw_rad_sqrt_s.powi(2) * dt_s;
+    q[ODO_MIS + 1] = class.odo_misalignment_rw_rad_sqrt_s.powi(2) * dt_s;
     q
 }
 

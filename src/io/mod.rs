@@ -17,6 +17,7 @@
 
 pub mod copy;
 pub mod reader;
+pub mod spill;
 pub mod writer;
 
 #[cfg(test)]

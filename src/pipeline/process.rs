@@ -1,36 +1,58 @@
-//! `pignav process`: the stage graph read → navigate → write.
+//! `pignav process`: three passes over the run, each a stage graph.
 //!
-//! This is the free-inertial mode of the strapdown issue (`--aiding none`):
-//! basic alignment in the launch trap, then the strapdown mechanization from
-//! departure to the end of the run. The output file holds every input
-//! record unchanged plus `/nav/smoothed`, `/nav/fix`, `/nav/pose` and the
-//! `pignav.processing` metadata.
+//! ```text
+//! pass 1  read /imu /odometer /marker_pass ──► align + forward filter ──► spill F
+//! pass 2  read the same in reverse time   ──► backward filter, merge with F (read in reverse) ──► spill M
+//! pass 3  copy every input record; M read in time order ──► /nav/* topics ──► OUT.mcap
+//! ```
+//! Memory does not grow with the run: the inputs stream by chunk, the forward
+//! solution waits on disk for the backward pass, the merged solution for the
+//! writer. `--aiding none` is free inertial (pass 1 only, covariance still
+//! propagated so the sigmas are honest); `odometer` uses no markers; `full`
+//! uses the odometer, zero velocity and the `marker` points of the survey.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use foxglove::messages::{LocationFix, Pose, PoseInFrame, Timestamp};
-use nalgebra::Vector3;
+use foxglove::messages::{GeoJson, LocationFix, Log, Pose, PoseInFrame, Timestamp};
+use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
 use super::{Emitter, Graph, Sink, Source, Stage};
 use crate::align::{QUIET_WINDOW_S, QuietWindow, baseline_heading_rad, basic_attitude};
-use crate::earth::attitude::{euler_from_dcm, quat_from_euler};
-use crate::earth::{Geodetic, ecef_to_enu_matrix, enu_from};
-use crate::ins::{ImuIncrement, NavState, Strapdown};
+use crate::earth::attitude::{euler_from_dcm, quat_from_dcm, quat_from_euler};
+use crate::earth::{Geodetic, ecef_to_enu_matrix, enu_from, geodetic_at_enu};
+use crate::filter::ekf::{Direction, Ekf, FilterConfig};
+use crate::filter::model::{SensorClass, initial_variances};
+use crate::ins::{ImuIncrement, NavState};
+use crate::io::spill::{Spill, SpillReader, SpillWriter};
 use crate::io::{
-    ChannelId, IndexedMessages, McapWriter, Order, copy_all, ensure_distinct, read_summary,
+    IndexedMessages, McapWriter, Order, copy_all, ensure_distinct, read_metadata, read_summary,
 };
-use crate::markers::{MarkerKind, Survey};
+use crate::markers::{MarkerKind, Survey, SurveyMarker};
 use crate::msg;
 use crate::progress::Progress;
 
-/// How the solution is corrected. Only free inertial exists so far; the
-/// odometer and marker aiding arrive with the integrated filter.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+/// Which corrections the solution uses (contract §5).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Aiding {
+    /// Odometer, zero velocity and markers, forward and backward, merged.
+    Full,
+    /// Odometer and zero velocity, no markers.
+    Odometer,
     /// Free inertial navigation from the alignment.
     None,
+}
+
+impl Aiding {
+    fn as_str(self) -> &'static str {
+        match self {
+            Aiding::Full => "full",
+            Aiding::Odometer => "odometer",
+            Aiding::None => "none",
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -40,6 +62,10 @@ pub struct ProcessOptions {
     pub rate_hz: f64,
     /// `/nav/fix` rate, Hz.
     pub fix_rate_hz: f64,
+    /// Write `/nav/forward` and `/nav/backward` too.
+    pub diagnostics: bool,
+    /// 1σ uncertainty of a recorded marker pass time, s.
+    pub pass_time_sigma_s: f64,
     pub force: bool,
     pub quiet: bool,
 }
@@ -47,9 +73,11 @@ pub struct ProcessOptions {
 impl Default for ProcessOptions {
     fn default() -> Self {
         Self {
-            aiding: Aiding::None,
+            aiding: Aiding::Full,
             rate_hz: 10.0,
             fix_rate_hz: 1.0,
+            diagnostics: false,
+            pass_time_sigma_s: 0.05,
             force: false,
             quiet: false,
         }
@@ -63,6 +91,9 @@ pub struct ProcessSummary {
     pub alignment: AlignmentReport,
     pub nav_epochs: u64,
     pub distance_m: f64,
+    pub markers_used: usize,
+    pub markers_rejected: usize,
+    pub warnings: usize,
 }
 
 /// The basic alignment's result.
@@ -86,25 +117,23 @@ pub fn default_output(input: &Path) -> PathBuf {
     input.with_file_name(format!("{stem}.nav.mcap"))
 }
 
-/// Decoded navigation inputs, in log-time order.
+// ---------------------------------------------------------------- inputs
+
+/// Decoded navigation inputs, in the pass's order of time.
 #[derive(Clone, Debug)]
 enum Input {
     Imu(ImuIncrement),
     Odometer { t_ns: u64, ticks: Vec<i64> },
+    Pass { t_ns: u64, id: String },
 }
 
 const BATCH: usize = 1024;
 
-/// The mechanization starts this long before the first odometer tick change:
-/// a wheel rolls up to one tick (3 mm) before it counts, so at the tick the
-/// tool already moves; 10 s earlier it surely stood still (motion from rest
-/// covers 3 mm in well under a second at any plausible acceleration).
-const DEPARTURE_MARGIN_NS: u64 = 10_000_000_000;
-
-/// Reads `/imu` and `/odometer` in log-time order and decodes them.
+/// Reads `/imu`, `/odometer` and `/marker_pass` in log-time order (or reverse) and decodes them.
 struct InputSource {
     messages: IndexedMessages,
     path: PathBuf,
+    reverse: bool,
     last_imu_ns: Option<u64>,
 }
 
@@ -133,13 +162,18 @@ impl Source for InputSource {
                     if s.interval_ns == 0 {
                         bail!("{}: interval_ns is 0", at());
                     }
-                    if let Some(prev) = self.last_imu_ns
-                        && s.timestamp_ns <= prev
-                    {
-                        bail!(
-                            "{}: timestamp not after the previous sample ({prev} ns)",
-                            at()
-                        );
+                    if let Some(prev) = self.last_imu_ns {
+                        let ordered = if self.reverse {
+                            s.timestamp_ns < prev
+                        } else {
+                            s.timestamp_ns > prev
+                        };
+                        if !ordered {
+                            bail!(
+                                "{}: timestamp not after the previous sample ({prev} ns)",
+                                at()
+                            );
+                        }
                     }
                     self.last_imu_ns = Some(s.timestamp_ns);
                     let inc = ImuIncrement {
@@ -160,9 +194,19 @@ impl Source for InputSource {
                 }
                 "/odometer" => {
                     let s: msg::OdometerSample = m.decode()?;
+                    if s.ticks.is_empty() {
+                        bail!("{}: no wheel ticks", at());
+                    }
                     batch.push(Input::Odometer {
                         t_ns: s.timestamp_ns,
                         ticks: s.ticks,
+                    });
+                }
+                "/marker_pass" => {
+                    let p: msg::MarkerPass = m.decode()?;
+                    batch.push(Input::Pass {
+                        t_ns: p.timestamp_ns,
+                        id: p.marker_id,
                     });
                 }
                 _ => {}
@@ -176,223 +220,607 @@ impl Source for InputSource {
     }
 }
 
-/// Output messages of the navigate stage.
-#[derive(Clone, Debug)]
-enum NavOut {
-    Smoothed(msg::NavState),
-    Fix(LocationFix),
-    Pose(PoseInFrame),
-    Aligned(AlignmentReport),
-    Progress(u64),
-}
+// ---------------------------------------------------------------- alignment
 
-enum Phase {
-    /// At rest in the trap, before the odometer first moves.
-    Trap {
-        window: QuietWindow,
-        first_ticks: Option<Vec<i64>>,
-        /// The samples of the last `DEPARTURE_MARGIN_NS`, not yet in `window`.
-        recent: VecDeque<ImuIncrement>,
-    },
-    Navigating(Box<Strapdown>),
-}
+/// The mechanization starts this long before the first odometer tick change:
+/// a wheel rolls up to one tick (3 mm) before it counts, so at the tick the
+/// tool already moves; 10 s earlier it surely stood still (motion from rest
+/// covers 3 mm in well under a second at any plausible acceleration).
+const DEPARTURE_MARGIN_NS: u64 = 10_000_000_000;
 
-/// Basic alignment, then free-inertial navigation.
-struct FreeInertial {
-    phase: Phase,
+/// Basic alignment in the launch trap: waits for the first odometer motion.
+struct TrapAligner {
+    window: QuietWindow,
+    first_ticks: Option<Vec<i64>>,
+    /// The samples of the last `DEPARTURE_MARGIN_NS`, not yet in `window`.
+    recent: VecDeque<ImuIncrement>,
     launch_start: Geodetic,
     heading_rad: f64,
-    period_ns: u64,
-    fix_period_ns: u64,
-    next_ns: u64,
-    next_fix_ns: u64,
-    epochs: u64,
 }
 
-fn timestamp(t_ns: u64) -> Timestamp {
-    Timestamp::new((t_ns / 1_000_000_000) as u32, (t_ns % 1_000_000_000) as u32)
+struct Departure {
+    start: NavState,
+    pending: Vec<ImuIncrement>,
+    report: AlignmentReport,
 }
 
-fn v3(v: Vector3<f64>) -> msg::Vector3 {
-    v.into()
-}
-
-impl FreeInertial {
-    /// Departure seen at `t_move_ns` (first odometer change): level on the window
-    /// ending `DEPARTURE_MARGIN_NS` earlier, while the tool surely stood still,
-    /// and start the mechanization there with zero velocity.
-    fn start(&mut self, t_move_ns: u64, out: &mut Emitter<Vec<NavOut>>) -> Result<()> {
-        let Phase::Trap { window, recent, .. } = &mut self.phase else {
-            return Ok(());
-        };
-        let t0 = t_move_ns.saturating_sub(DEPARTURE_MARGIN_NS);
-        // Samples ending at or before t0 belong to the levelling window.
-        while recent.front().is_some_and(|s| s.t_ns <= t0) {
-            if let Some(s) = recent.pop_front() {
-                window.add(s.t_ns, &s.dv_m_s, s.dt_s);
+impl TrapAligner {
+    fn imu(&mut self, s: ImuIncrement) {
+        let t = s.t_ns;
+        self.recent.push_back(s);
+        while self
+            .recent
+            .front()
+            .is_some_and(|f| f.t_ns + DEPARTURE_MARGIN_NS < t)
+        {
+            if let Some(f) = self.recent.pop_front() {
+                self.window.add(f.t_ns, &f.dv_m_s, f.dt_s);
             }
         }
-        let (mean_f, secs) = window.mean_until(t0).with_context(|| {
+    }
+
+    /// Returns the departure once the odometer first changes.
+    fn odometer(&mut self, t_move_ns: u64, ticks: &[i64]) -> Result<Option<Departure>> {
+        match &self.first_ticks {
+            None => {
+                self.first_ticks = Some(ticks.to_vec());
+                return Ok(None);
+            }
+            Some(f) if f.as_slice() == ticks => return Ok(None),
+            Some(_) => {}
+        }
+        // Level on the window ending DEPARTURE_MARGIN_NS before the first motion,
+        // while the tool surely stood still; start there with zero velocity.
+        let t0 = t_move_ns.saturating_sub(DEPARTURE_MARGIN_NS);
+        while self.recent.front().is_some_and(|s| s.t_ns <= t0) {
+            if let Some(s) = self.recent.pop_front() {
+                self.window.add(s.t_ns, &s.dv_m_s, s.dt_s);
+            }
+        }
+        let (mean_f, secs) = self.window.mean_until(t0).with_context(|| {
             format!("no IMU samples in the {QUIET_WINDOW_S} s before departure at t={t_move_ns} ns: cannot level")
         })?;
         let e = basic_attitude(&mean_f, self.heading_rad, &self.launch_start);
-        let t_start = recent
+        let t_start = self
+            .recent
             .front()
             .map(|s| s.t_ns.saturating_sub((s.dt_s * 1e9).round() as u64))
             .unwrap_or(t0);
-        let report = AlignmentReport {
-            window_start_ns: t0.saturating_sub(QUIET_WINDOW_S * 1_000_000_000),
-            window_end_ns: t0,
-            window_s: secs,
-            roll_deg: e.roll_rad.to_degrees(),
-            pitch_deg: e.pitch_rad.to_degrees(),
-            heading_deg: e.heading_rad.to_degrees(),
-            heading_source: "launch_start -> launch_end baseline".into(),
-        };
-        let pending: Vec<ImuIncrement> = recent.drain(..).collect();
-        let sd = Strapdown::new(NavState {
-            t_ns: t_start,
-            pos: self.launch_start,
-            vel_enu_m_s: Vector3::zeros(),
-            att: quat_from_euler(&e),
-        });
-        self.phase = Phase::Navigating(Box::new(sd));
-        self.next_ns = t_start;
-        self.next_fix_ns = t_start;
-        let mut outs = vec![NavOut::Aligned(report)];
-        self.emit_epoch(&mut outs);
-        for s in pending {
-            self.integrate(&s, &mut outs);
-        }
-        out.emit(outs)?;
-        Ok(())
-    }
-
-    fn integrate(&mut self, s: &ImuIncrement, outs: &mut Vec<NavOut>) {
-        if let Phase::Navigating(sd) = &mut self.phase {
-            sd.forward(s);
-            self.emit_epoch(outs);
-        }
-    }
-
-    /// Emits the outputs due at the current state time.
-    fn emit_epoch(&mut self, outs: &mut Vec<NavOut>) {
-        let Phase::Navigating(sd) = &self.phase else {
-            return;
-        };
-        let s = &sd.state;
-        if s.t_ns < self.next_ns && s.t_ns < self.next_fix_ns {
-            return;
-        }
-        let c = s.dcm();
-        let e = euler_from_dcm(&c);
-        let q = s.att.quaternion();
-        let orientation = msg::Quaternion {
-            x: q.i,
-            y: q.j,
-            z: q.k,
-            w: q.w,
-        };
-        if s.t_ns >= self.next_ns {
-            self.next_ns = (s.t_ns / self.period_ns + 1) * self.period_ns;
-            self.epochs += 1;
-            outs.push(NavOut::Smoothed(msg::NavState {
-                timestamp_ns: s.t_ns,
-                latitude_deg: s.pos.lat_rad.to_degrees(),
-                longitude_deg: s.pos.lon_rad.to_degrees(),
-                height_m: s.pos.height_m,
-                velocity_enu: Some(v3(s.vel_enu_m_s)),
-                heading_deg: e.heading_rad.to_degrees().rem_euclid(360.0),
-                pitch_deg: e.pitch_rad.to_degrees(),
+        Ok(Some(Departure {
+            start: NavState {
+                t_ns: t_start,
+                pos: self.launch_start,
+                vel_enu_m_s: Vector3::zeros(),
+                att: quat_from_euler(&e),
+            },
+            pending: self.recent.drain(..).collect(),
+            report: AlignmentReport {
+                window_start_ns: t0.saturating_sub(QUIET_WINDOW_S * 1_000_000_000),
+                window_end_ns: t0,
+                window_s: secs,
                 roll_deg: e.roll_rad.to_degrees(),
-                orientation: Some(orientation),
-                distance_m: sd.distance_m,
-                // Free inertial: no covariance is propagated, so no sigma is claimed.
-                position_sigma_enu: None,
-                attitude_sigma_deg: None,
-            }));
-            // Pose in the ENU frame at the launch point: C_b^{n0} = C_e^{n0} C_n^e C_b^n.
-            let r0 = ecef_to_enu_matrix(&self.launch_start);
-            let r = ecef_to_enu_matrix(&s.pos);
-            let q0 = crate::earth::attitude::quat_from_dcm(&(r0 * r.transpose() * c));
-            let p0 = enu_from(&self.launch_start, &s.pos);
-            let qq = q0.quaternion();
-            outs.push(NavOut::Pose(PoseInFrame {
-                timestamp: Some(timestamp(s.t_ns)),
-                frame_id: "launch_enu".into(),
-                pose: Some(Pose {
-                    position: Some(foxglove::messages::Vector3 {
-                        x: p0.x,
-                        y: p0.y,
-                        z: p0.z,
-                    }),
-                    orientation: Some(foxglove::messages::Quaternion {
-                        x: qq.i,
-                        y: qq.j,
-                        z: qq.k,
-                        w: qq.w,
-                    }),
-                }),
-            }));
-            if self.epochs.is_multiple_of(100) {
-                outs.push(NavOut::Progress(s.t_ns));
-            }
-        }
-        if s.t_ns >= self.next_fix_ns {
-            self.next_fix_ns = (s.t_ns / self.fix_period_ns + 1) * self.fix_period_ns;
-            outs.push(NavOut::Fix(LocationFix {
-                timestamp: Some(timestamp(s.t_ns)),
-                frame_id: "pig".into(),
-                latitude: s.pos.lat_rad.to_degrees(),
-                longitude: s.pos.lon_rad.to_degrees(),
-                altitude: s.pos.height_m,
-                position_covariance: vec![],
-                position_covariance_type: 0,
-                heading: Some(e.heading_rad),
-                velocity: Some(foxglove::messages::Vector3 {
-                    x: s.vel_enu_m_s.x,
-                    y: s.vel_enu_m_s.y,
-                    z: s.vel_enu_m_s.z,
-                }),
-                color: None,
-                metadata: vec![],
-            }));
+                pitch_deg: e.pitch_rad.to_degrees(),
+                heading_deg: e.heading_rad.to_degrees(),
+                heading_source: "launch_start -> launch_end baseline".into(),
+            },
+        }))
+    }
+}
+
+// ---------------------------------------------------------------- records
+
+/// One navigation solution at an epoch, as spilled: geodetic position (rad,
+/// m), ENU velocity, body-to-ENU quaternion (x, y, z, w), chainage, 1σ of
+/// E/N/U position (m) and of heading/pitch/roll (rad), and a flag for
+/// whether the sigmas are known.
+const POINT: usize = 18;
+
+#[derive(Clone, Copy, Debug)]
+struct NavPoint {
+    state: NavState,
+    distance_m: f64,
+    pos_sigma_m: Vector3<f64>,
+    att_sigma_rad: Vector3<f64>,
+}
+
+impl NavPoint {
+    fn write(&self, out: &mut [f64]) {
+        let s = &self.state;
+        let q = s.att.quaternion();
+        out[..POINT].copy_from_slice(&[
+            s.pos.lat_rad,
+            s.pos.lon_rad,
+            s.pos.height_m,
+            s.vel_enu_m_s.x,
+            s.vel_enu_m_s.y,
+            s.vel_enu_m_s.z,
+            q.i,
+            q.j,
+            q.k,
+            q.w,
+            self.distance_m,
+            self.pos_sigma_m.x,
+            self.pos_sigma_m.y,
+            self.pos_sigma_m.z,
+            self.att_sigma_rad.x,
+            self.att_sigma_rad.y,
+            self.att_sigma_rad.z,
+            1.0,
+        ]);
+    }
+
+    fn read(t_ns: u64, r: &[f64]) -> Self {
+        NavPoint {
+            state: NavState {
+                t_ns,
+                pos: Geodetic {
+                    lat_rad: r[0],
+                    lon_rad: r[1],
+                    height_m: r[2],
+                },
+                vel_enu_m_s: Vector3::new(r[3], r[4], r[5]),
+                att: UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                    r[9], r[6], r[7], r[8],
+                )),
+            },
+            distance_m: r[10],
+            pos_sigma_m: Vector3::new(r[11], r[12], r[13]),
+            att_sigma_rad: Vector3::new(r[14], r[15], r[16]),
         }
     }
 }
 
-impl Stage for FreeInertial {
-    type In = Vec<Input>;
-    type Out = Vec<NavOut>;
+type Cov9 = SMatrix<f64, 9, 9>;
 
-    fn process(&mut self, batch: Vec<Input>, out: &mut Emitter<Vec<NavOut>>) -> Result<()> {
+/// Forward record: time bits, the point, and the upper triangle of the 9×9
+/// navigation-error covariance.
+const FWD: usize = 1 + POINT + 45;
+/// Merged record: time bits, then smoothed, forward and backward points.
+const MERGED: usize = 1 + 3 * POINT;
+
+fn cov_write(p: &Cov9, out: &mut [f64]) {
+    let mut k = 0;
+    for i in 0..9 {
+        for j in i..9 {
+            out[k] = p[(i, j)];
+            k += 1;
+        }
+    }
+}
+
+fn cov_read(r: &[f64]) -> Cov9 {
+    let mut p = Cov9::zeros();
+    let mut k = 0;
+    for i in 0..9 {
+        for j in i..9 {
+            p[(i, j)] = r[k];
+            p[(j, i)] = r[k];
+            k += 1;
+        }
+    }
+    p
+}
+
+/// Heading, pitch, roll 1σ (rad) from the φ covariance: heading about Up;
+/// pitch and roll about the body y and x axes.
+fn attitude_sigmas(p_phi: &Matrix3<f64>, c_bn: &Matrix3<f64>) -> Vector3<f64> {
+    let pb = c_bn.transpose() * p_phi * c_bn;
+    Vector3::new(p_phi[(2, 2)].sqrt(), pb[(1, 1)].sqrt(), pb[(0, 0)].sqrt())
+}
+
+fn point_from(state: NavState, p: &Cov9, distance_m: f64) -> NavPoint {
+    NavPoint {
+        state,
+        distance_m,
+        pos_sigma_m: Vector3::new(p[(0, 0)], p[(1, 1)], p[(2, 2)]).map(f64::sqrt),
+        att_sigma_rad: attitude_sigmas(&p.fixed_view::<3, 3>(6, 6).into_owned(), &state.dcm()),
+    }
+}
+
+/// Covariance-weighted merge of a forward and a backward solution (the
+/// two-filter smoother, Fraser & Potter 1969): K = P_f (P_f + P_b)⁻¹,
+/// x_s = x_f ⊕ K (x_b ⊖ x_f), P_s = P_f − K P_f. Attitude differences are
+/// rotation vectors in the model's phi-angle convention (no Euler angles, so
+/// pitch ±90° needs no special case).
+fn merge(f: &NavState, pf: &Cov9, b: &NavState, pb: &Cov9) -> Option<(NavState, Cov9)> {
+    let mut d = SVector::<f64, 9>::zeros();
+    d.fixed_rows_mut::<3>(0)
+        .copy_from(&enu_from(&f.pos, &b.pos));
+    d.fixed_rows_mut::<3>(3)
+        .copy_from(&(b.vel_enu_m_s - f.vel_enu_m_s));
+    // φ_b − φ_f = −log(C_b C_fᵀ) since C_est = (I − [φ×]) C_true.
+    d.fixed_rows_mut::<3>(6)
+        .copy_from(&-(b.att * f.att.inverse()).scaled_axis());
+    let k = pf * (pf + pb).try_inverse()?;
+    let kd = k * d;
+    let ps = pf - k * pf;
+    let ps = 0.5 * (ps + ps.transpose());
+    Some((
+        NavState {
+            t_ns: f.t_ns,
+            pos: geodetic_at_enu(&f.pos, &Vector3::new(kd[0], kd[1], kd[2])),
+            vel_enu_m_s: f.vel_enu_m_s + Vector3::new(kd[3], kd[4], kd[5]),
+            att: UnitQuaternion::from_scaled_axis(-Vector3::new(kd[6], kd[7], kd[8])) * f.att,
+        },
+        ps,
+    ))
+}
+
+// ---------------------------------------------------------------- odometer
+
+/// Odometer windows: path length over ~0.1 s from the wheels that agree.
+struct OdometerWindow {
+    start: Option<(u64, Vec<i64>)>,
+    meters_per_tick: f64,
+    still_windows: u32,
+    /// Per wheel: time the current exclusion episode began.
+    excluded_since: Vec<Option<u64>>,
+}
+
+/// Odometer window length, ns.
+const ODO_WINDOW_NS: u64 = 100_000_000;
+
+struct OdoStep {
+    ds_m: f64,
+    sigma_m: f64,
+    still: bool,
+}
+
+impl OdometerWindow {
+    /// Feeds one sample; returns a step when a window closes, and any wheel
+    /// exclusion episode that ended (wheel, from, to) as events.
+    fn feed(&mut self, t_ns: u64, ticks: &[i64], events: &mut Vec<Event>) -> Option<OdoStep> {
+        let Some((t0, start)) = &self.start else {
+            self.start = Some((t_ns, ticks.to_vec()));
+            self.excluded_since = vec![None; ticks.len()];
+            return None;
+        };
+        if t_ns.abs_diff(*t0) < ODO_WINDOW_NS || ticks.len() != start.len() {
+            return None;
+        }
+        // Increments are positive in either direction of time.
+        let inc: Vec<i64> = ticks
+            .iter()
+            .zip(start)
+            .map(|(a, b)| (a - b).abs())
+            .collect();
+        self.start = Some((t_ns, ticks.to_vec()));
+        let max = inc.iter().copied().max().unwrap_or(0);
+        // A wheel is left out when it counts far below the best one: stuck or
+        // slipping. In a 3 D elbow the inner wheel of three at the wall rolls
+        // (1 − 0.71/4.26)/(1 + 0.71/4.26) ≈ 0.71 of the outer one, so 0.6 keeps it.
+        let keep: Vec<bool> = inc
+            .iter()
+            .map(|&d| (d as f64) >= 0.6 * max as f64 - 2.0)
+            .collect();
+        for (w, &k) in keep.iter().enumerate() {
+            match (k, self.excluded_since[w]) {
+                (false, None) => self.excluded_since[w] = Some(t_ns),
+                (true, Some(since)) => {
+                    self.excluded_since[w] = None;
+                    events.push(Event::warn(
+                        since.min(t_ns),
+                        format!(
+                            "odometer wheel {w} excluded from t={} ns to t={} ns: it counted far fewer ticks than the others (stuck or slipping)",
+                            since.min(t_ns),
+                            since.max(t_ns)
+                        ),
+                    ));
+                }
+                _ => {}
+            }
+        }
+        let used: Vec<i64> = inc
+            .iter()
+            .zip(&keep)
+            .filter(|(_, k)| **k)
+            .map(|(d, _)| *d)
+            .collect();
+        let n = used.len().max(1) as f64;
+        let ds_m = used.iter().sum::<i64>() as f64 / n * self.meters_per_tick;
+        self.still_windows = if max == 0 { self.still_windows + 1 } else { 0 };
+        // Quantization: each window's count is off by the difference of two
+        // uniform errors of one tick (σ = tick/√6), averaged over the wheels;
+        // plus 0.2 % for wheel-to-wheel geometry in bends.
+        let sigma_m = self.meters_per_tick / 6f64.sqrt() / n.sqrt() + 0.002 * ds_m;
+        Some(OdoStep {
+            ds_m,
+            sigma_m,
+            still: self.still_windows >= 2,
+        })
+    }
+
+    fn finish(&mut self, t_ns: u64, events: &mut Vec<Event>) {
+        for (w, since) in self.excluded_since.iter_mut().enumerate() {
+            if let Some(s) = since.take() {
+                events.push(Event::warn(
+                    s.min(t_ns),
+                    format!(
+                        "odometer wheel {w} excluded from t={} ns to the end of the pass",
+                        s.min(t_ns)
+                    ),
+                ));
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------- events and markers
+
+#[derive(Clone, Debug)]
+struct Event {
+    t_ns: u64,
+    level: i32,
+    text: String,
+}
+
+impl Event {
+    fn warn(t_ns: u64, text: String) -> Self {
+        Self {
+            t_ns,
+            level: 3,
+            text,
+        }
+    }
+    fn info(t_ns: u64, text: String) -> Self {
+        Self {
+            t_ns,
+            level: 2,
+            text,
+        }
+    }
+}
+
+/// One filter's use of one marker pass.
+#[derive(Clone, Debug)]
+struct MarkerOutcome {
+    id: String,
+    direction: Direction,
+    accepted: bool,
+    nis: f64,
+}
+
+// ---------------------------------------------------------------- filter runner
+
+/// Drives one filter over the inputs in its direction of time.
+struct Runner {
+    ekf: Ekf,
+    aiding: Aiding,
+    pending: Option<ImuIncrement>,
+    odo: OdometerWindow,
+    markers: BTreeMap<String, SurveyMarker>,
+    pass_time_sigma_s: f64,
+    ins_distance_m: f64,
+    /// Body rotation (rad) accumulated since the last odometer window closed.
+    turn_rad: f64,
+    outcomes: Vec<MarkerOutcome>,
+    events: Vec<Event>,
+}
+
+/// Odometer noise grows with the turn rate: in bends the wheels roll paths
+/// that differ by ±κ·r and slip (issue: slips at induction bends), so within a
+/// bend the inertial solution is trusted over the wheels. 10 % of the path at
+/// a turn rate of 0.3 rad/s and above (an induction bend at 2 m/s).
+fn odometer_bend_sigma(ds_m: f64, turn_rad: f64, window_s: f64) -> f64 {
+    let rate = if window_s > 0.0 {
+        turn_rad / window_s
+    } else {
+        0.0
+    };
+    ds_m * 0.1 * (rate / 0.3).min(1.0)
+}
+
+impl Runner {
+    /// Integrates one IMU sample; returns true when the state time advanced.
+    fn imu(&mut self, cur: ImuIncrement) -> Result<bool> {
+        let v0 = self.ekf.state.vel_enu_m_s.norm();
+        let stepped = match self.ekf.direction {
+            Direction::Forward => {
+                self.ekf.propagate(self.pending.as_ref(), &cur)?;
+                self.pending = Some(cur);
+                true
+            }
+            Direction::Backward => {
+                // Sample `later` is integrated once its predecessor `cur` is known.
+                let mut stepped = false;
+                if let Some(later) = self.pending
+                    && later.t_ns == self.ekf.state.t_ns
+                {
+                    self.ekf.propagate(Some(&cur), &later)?;
+                    stepped = true;
+                }
+                self.pending = Some(cur);
+                stepped
+            }
+        };
+        if stepped {
+            self.ins_distance_m += 0.5 * (v0 + self.ekf.state.vel_enu_m_s.norm()) * cur.dt_s;
+            // Turn relative to the Earth: remove the Earth rate (7e-5 rad/s) to first order.
+            self.turn_rad += (cur.dtheta_rad.norm() - 7.3e-5 * cur.dt_s).max(0.0);
+        }
+        Ok(stepped)
+    }
+
+    fn odometer(&mut self, t_ns: u64, ticks: &[i64]) -> Result<()> {
+        let Some(step) = self.odo.feed(t_ns, ticks, &mut self.events) else {
+            return Ok(());
+        };
+        if self.aiding == Aiding::None {
+            return Ok(());
+        }
+        let turn = std::mem::take(&mut self.turn_rad);
+        if step.still {
+            self.ekf.update_zero_velocity()?;
+        } else {
+            let sigma = step.sigma_m.hypot(odometer_bend_sigma(
+                step.ds_m,
+                turn,
+                ODO_WINDOW_NS as f64 * 1e-9,
+            ));
+            self.ekf.update_odometer(step.ds_m, sigma)?;
+        }
+        Ok(())
+    }
+
+    fn pass(&mut self, t_ns: u64, id: &str) -> Result<()> {
+        if self.aiding != Aiding::Full {
+            return Ok(());
+        }
+        let Some(m) = self.markers.get(id) else {
+            return Ok(());
+        };
+        let fix = Geodetic::from_deg(m.latitude_deg, m.longitude_deg, m.height_m);
+        // Along-track: the pass-time uncertainty and the up-to-one-IMU-sample
+        // offset between the pass time and the state time, at the current speed.
+        let dt_state_s = t_ns.abs_diff(self.ekf.state.t_ns) as f64 * 1e-9;
+        let along = self.ekf.state.vel_enu_m_s.norm()
+            * (self.pass_time_sigma_s.powi(2) + dt_state_s.powi(2)).sqrt();
+        let inn = self.ekf.update_position(
+            &fix,
+            &Vector3::new(
+                m.sigma_horizontal_m,
+                m.sigma_horizontal_m,
+                m.sigma_vertical_m,
+            ),
+            along,
+        )?;
+        self.outcomes.push(MarkerOutcome {
+            id: id.to_string(),
+            direction: self.ekf.direction,
+            accepted: inn.accepted,
+            nis: inn.nis,
+        });
+        Ok(())
+    }
+
+    fn point(&self) -> (NavPoint, Cov9) {
+        let p = self.ekf.nav_covariance();
+        let dist = if self.aiding == Aiding::None {
+            self.ins_distance_m
+        } else {
+            self.ekf.distance_m
+        };
+        (point_from(self.ekf.state, &p, dist), p)
+    }
+}
+
+/// What the filter stages emit.
+enum PassOut {
+    Fwd(Box<[f64; FWD]>),
+    Merged(Box<[f64; MERGED]>),
+    Aligned(AlignmentReport),
+    Done { runner: Box<Runner> },
+}
+
+// ---------------------------------------------------------------- pass 1
+
+enum FwdPhase {
+    Trap(TrapAligner),
+    Run(Box<Runner>),
+    Finished,
+}
+
+struct ForwardStage {
+    phase: FwdPhase,
+    cfg: FilterConfig,
+    aiding: Aiding,
+    markers: BTreeMap<String, SurveyMarker>,
+    pass_time_sigma_s: f64,
+    meters_per_tick: f64,
+    period_ns: u64,
+    next_ns: u64,
+}
+
+impl ForwardStage {
+    fn emit_if_due(&mut self, outs: &mut Vec<PassOut>) {
+        let FwdPhase::Run(r) = &self.phase else {
+            return;
+        };
+        let t = r.ekf.state.t_ns;
+        if t < self.next_ns {
+            return;
+        }
+        self.next_ns = (t / self.period_ns + 1) * self.period_ns;
+        let (pt, p) = r.point();
+        let mut rec = Box::new([0.0; FWD]);
+        rec[0] = f64::from_bits(t);
+        pt.write(&mut rec[1..1 + POINT]);
+        cov_write(&p, &mut rec[1 + POINT..]);
+        outs.push(PassOut::Fwd(rec));
+    }
+
+    fn depart(&mut self, d: Departure, outs: &mut Vec<PassOut>) -> Result<()> {
+        let class = &self.cfg.class;
+        // Alignment-sized uncertainty: launch point survey (0.1/0.15 m), zero
+        // velocity, tilt from the accelerometer bias class (bias/g), heading from
+        // a 25 m baseline of two DGPS points (√2·0.1/25 rad ≈ 0.33°).
+        let tilt = class.accel_bias_m_s2 / 9.81 * 1.5;
+        let p0 = initial_variances(
+            class,
+            Vector3::new(0.1, 0.1, 0.15),
+            0.001,
+            Vector3::new(tilt, tilt, 0.4f64.to_radians()),
+        );
+        let ekf = Ekf::new(d.start, &p0, Direction::Forward, self.cfg.clone())
+            .context("initial covariance is not positive definite")?;
+        let mut runner = Box::new(Runner {
+            ekf,
+            aiding: self.aiding,
+            pending: None,
+            odo: OdometerWindow {
+                start: None,
+                meters_per_tick: self.meters_per_tick,
+                still_windows: 0,
+                excluded_since: vec![],
+            },
+            markers: std::mem::take(&mut self.markers),
+            pass_time_sigma_s: self.pass_time_sigma_s,
+            ins_distance_m: 0.0,
+            turn_rad: 0.0,
+            outcomes: vec![],
+            events: vec![],
+        });
+        outs.push(PassOut::Aligned(d.report));
+        for s in d.pending {
+            runner.imu(s)?;
+        }
+        self.phase = FwdPhase::Run(runner);
+        self.next_ns = 0;
+        self.emit_if_due(outs);
+        Ok(())
+    }
+}
+
+impl Stage for ForwardStage {
+    type In = Vec<Input>;
+    type Out = Vec<PassOut>;
+
+    fn process(&mut self, batch: Vec<Input>, out: &mut Emitter<Vec<PassOut>>) -> Result<()> {
         let mut outs = Vec::new();
         for input in batch {
-            match (&mut self.phase, input) {
-                (Phase::Navigating(_), Input::Imu(s)) => self.integrate(&s, &mut outs),
-                (Phase::Navigating(_), Input::Odometer { .. }) => {}
-                (Phase::Trap { window, recent, .. }, Input::Imu(s)) => {
-                    let t = s.t_ns;
-                    recent.push_back(s);
-                    while recent
-                        .front()
-                        .is_some_and(|f| f.t_ns + DEPARTURE_MARGIN_NS < t)
-                    {
-                        if let Some(f) = recent.pop_front() {
-                            window.add(f.t_ns, &f.dv_m_s, f.dt_s);
+            match &mut self.phase {
+                FwdPhase::Trap(trap) => match input {
+                    Input::Imu(s) => trap.imu(s),
+                    Input::Odometer { t_ns, ticks } => {
+                        if let Some(d) = trap.odometer(t_ns, &ticks)? {
+                            self.depart(d, &mut outs)?;
+                            if let FwdPhase::Run(r) = &mut self.phase {
+                                r.odometer(t_ns, &ticks)?;
+                            }
                         }
                     }
-                }
-                (Phase::Trap { first_ticks, .. }, Input::Odometer { t_ns, ticks }) => {
-                    match first_ticks {
-                        None => *first_ticks = Some(ticks),
-                        Some(f) if *f == ticks => {}
-                        Some(_) => {
-                            out.emit(std::mem::take(&mut outs))?;
-                            self.start(t_ns, out)?;
+                    Input::Pass { .. } => {}
+                },
+                FwdPhase::Run(r) => match input {
+                    Input::Imu(s) => {
+                        if r.imu(s)? {
+                            self.emit_if_due(&mut outs);
                         }
                     }
-                }
+                    Input::Odometer { t_ns, ticks } => r.odometer(t_ns, &ticks)?,
+                    Input::Pass { t_ns, id } => r.pass(t_ns, &id)?,
+                },
+                FwdPhase::Finished => {}
             }
         }
         if !outs.is_empty() {
@@ -401,76 +829,206 @@ impl Stage for FreeInertial {
         Ok(())
     }
 
-    fn finish(&mut self, _out: &mut Emitter<Vec<NavOut>>) -> Result<()> {
-        if let Phase::Trap { first_ticks, .. } = &self.phase {
-            if first_ticks.is_none() {
+    fn finish(&mut self, out: &mut Emitter<Vec<PassOut>>) -> Result<()> {
+        match std::mem::replace(&mut self.phase, FwdPhase::Finished) {
+            FwdPhase::Trap(t) if t.first_ticks.is_none() => {
                 bail!(
                     "topic /odometer has no samples: departure from the launch trap cannot be found"
-                );
+                )
             }
-            bail!("topic /odometer never changes: the tool never left the launch trap");
+            FwdPhase::Trap(_) => {
+                bail!("topic /odometer never changes: the tool never left the launch trap")
+            }
+            FwdPhase::Run(mut r) => {
+                let t = r.ekf.state.t_ns;
+                r.odo.finish(t, &mut r.events);
+                out.emit(vec![PassOut::Done { runner: r }])?;
+            }
+            FwdPhase::Finished => {}
         }
         Ok(())
     }
 }
 
-/// Writes the copied input and the navigation outputs.
-struct OutputSink {
-    writer: McapWriter,
-    smoothed: ChannelId,
-    fix: ChannelId,
-    pose: ChannelId,
-    alignment: Option<AlignmentReport>,
-    epochs: u64,
-    last: Option<msg::NavState>,
-    progress: Progress,
-    start_ns: u64,
+// ---------------------------------------------------------------- pass 2
+
+struct BackwardStage {
+    /// Taken by `finish`.
+    runner: Option<Box<Runner>>,
+    forward: SpillReader<FWD>,
+    next_fwd: Option<Box<[f64; FWD]>>,
 }
 
-impl Sink for OutputSink {
-    type In = Vec<NavOut>;
-    type Output = (
-        McapWriter,
-        Option<AlignmentReport>,
-        u64,
-        Option<msg::NavState>,
-    );
+impl BackwardStage {
+    /// Merges every forward record at the current backward state time.
+    fn merge_due(&mut self, outs: &mut Vec<PassOut>) -> Result<()> {
+        let runner = self
+            .runner
+            .as_ref()
+            .context("backward pass already finished")?;
+        let t = runner.ekf.state.t_ns;
+        while let Some(rec) = &self.next_fwd {
+            let tf = rec[0].to_bits();
+            if tf < t {
+                break;
+            }
+            if tf == t {
+                let f = NavPoint::read(tf, &rec[1..1 + POINT]);
+                let pf = cov_read(&rec[1 + POINT..]);
+                let (bpt, pb) = runner.point();
+                let mut m = Box::new([0.0; MERGED]);
+                m[0] = rec[0];
+                let smoothed = match merge(&f.state, &pf, &bpt.state, &pb) {
+                    Some((s, ps)) => point_from(s, &ps, f.distance_m),
+                    None => f,
+                };
+                smoothed.write(&mut m[1..1 + POINT]);
+                f.write(&mut m[1 + POINT..1 + 2 * POINT]);
+                NavPoint {
+                    distance_m: f.distance_m,
+                    ..bpt
+                }
+                .write(&mut m[1 + 2 * POINT..]);
+                outs.push(PassOut::Merged(m));
+            }
+            self.next_fwd = self.forward.next_record()?.map(Box::new);
+        }
+        Ok(())
+    }
+}
 
-    fn consume(&mut self, batch: Vec<NavOut>) -> Result<()> {
+impl Stage for BackwardStage {
+    type In = Vec<Input>;
+    type Out = Vec<PassOut>;
+
+    fn process(&mut self, batch: Vec<Input>, out: &mut Emitter<Vec<PassOut>>) -> Result<()> {
+        let mut outs = Vec::new();
+        if self.next_fwd.is_some() {
+            self.merge_due(&mut outs)?;
+        }
+        for input in batch {
+            let runner = self
+                .runner
+                .as_mut()
+                .context("backward pass already finished")?;
+            match input {
+                Input::Imu(s) => {
+                    if runner.imu(s)? {
+                        self.merge_due(&mut outs)?;
+                    }
+                }
+                Input::Odometer { t_ns, ticks } => runner.odometer(t_ns, &ticks)?,
+                Input::Pass { t_ns, id } => runner.pass(t_ns, &id)?,
+            }
+        }
+        if !outs.is_empty() {
+            out.emit(outs)?;
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, out: &mut Emitter<Vec<PassOut>>) -> Result<()> {
+        let mut runner = self.runner.take().context("backward pass finished twice")?;
+        let t = runner.ekf.state.t_ns;
+        runner.odo.finish(t, &mut runner.events);
+        out.emit(vec![PassOut::Done { runner }])?;
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------- spill sink
+
+/// Writes the records of a pass to a spill and keeps the small results.
+struct PassSink<const W: usize> {
+    spill: SpillWriter<W>,
+    alignment: Option<AlignmentReport>,
+    done: Option<Box<Runner>>,
+    progress: Progress,
+    t0_ns: u64,
+    t1_ns: u64,
+}
+
+impl<const W: usize> Sink for PassSink<W> {
+    type In = Vec<PassOut>;
+    type Output = (Spill<W>, Option<AlignmentReport>, Option<Box<Runner>>);
+
+    fn consume(&mut self, batch: Vec<PassOut>) -> Result<()> {
         for o in batch {
-            match o {
-                NavOut::Smoothed(s) => {
-                    self.writer.write(&self.smoothed, s.timestamp_ns, &s)?;
-                    self.epochs += 1;
-                    self.last = Some(s);
+            let rec: &[f64] = match &o {
+                PassOut::Fwd(r) => &r[..],
+                PassOut::Merged(r) => &r[..],
+                PassOut::Aligned(a) => {
+                    self.alignment = Some(a.clone());
+                    continue;
                 }
-                NavOut::Fix(f) => {
-                    let t = f.timestamp.map(ts_ns).unwrap_or_default();
-                    self.writer.write(&self.fix, t, &f)?
+                PassOut::Done { .. } => {
+                    if let PassOut::Done { runner } = o {
+                        self.done = Some(runner);
+                    }
+                    continue;
                 }
-                NavOut::Pose(p) => {
-                    let t = p.timestamp.map(ts_ns).unwrap_or_default();
-                    self.writer.write(&self.pose, t, &p)?
-                }
-                NavOut::Aligned(a) => self.alignment = Some(a),
-                NavOut::Progress(t) => self
-                    .progress
-                    .set(t.saturating_sub(self.start_ns) / 1_000_000_000),
+            };
+            let arr: [f64; W] = rec.try_into().context("spill record of the wrong width")?;
+            self.spill.push(&arr)?;
+            if self.spill.len().is_multiple_of(256) {
+                let t = arr[0].to_bits();
+                self.progress.set(t.abs_diff(self.t0_ns) / 1_000_000_000);
             }
         }
         Ok(())
     }
 
     fn finish(self) -> Result<Self::Output> {
-        self.progress
-            .finish(&format!("{} navigation epochs", self.epochs));
-        Ok((self.writer, self.alignment, self.epochs, self.last))
+        self.progress.finish(&format!(
+            "{} epochs over {} s of run",
+            self.spill.len(),
+            self.t1_ns.abs_diff(self.t0_ns) / 1_000_000_000
+        ));
+        Ok((self.spill.finish()?, self.alignment, self.done))
     }
 }
 
-fn ts_ns(t: Timestamp) -> u64 {
-    // Timestamp fields are private; its Debug-free accessors are sec()/nsec().
-    t.sec() as u64 * 1_000_000_000 + t.nsec() as u64
+// ---------------------------------------------------------------- pass 3: writing
+
+fn timestamp(t_ns: u64) -> Timestamp {
+    Timestamp::new((t_ns / 1_000_000_000) as u32, (t_ns % 1_000_000_000) as u32)
+}
+
+fn nav_msg(p: &NavPoint, with_sigma: bool) -> msg::NavState {
+    let s = &p.state;
+    let e = euler_from_dcm(&s.dcm());
+    let q = s.att.quaternion();
+    msg::NavState {
+        timestamp_ns: s.t_ns,
+        latitude_deg: s.pos.lat_rad.to_degrees(),
+        longitude_deg: s.pos.lon_rad.to_degrees(),
+        height_m: s.pos.height_m,
+        velocity_enu: Some(s.vel_enu_m_s.into()),
+        heading_deg: e.heading_rad.to_degrees().rem_euclid(360.0),
+        pitch_deg: e.pitch_rad.to_degrees(),
+        roll_deg: e.roll_rad.to_degrees(),
+        orientation: Some(msg::Quaternion {
+            x: q.i,
+            y: q.j,
+            z: q.k,
+            w: q.w,
+        }),
+        distance_m: p.distance_m,
+        position_sigma_enu: with_sigma.then(|| p.pos_sigma_m.into()),
+        attitude_sigma_deg: with_sigma.then(|| p.att_sigma_rad.map(f64::to_degrees).into()),
+    }
+}
+
+fn fv3(v: Vector3<f64>) -> foxglove::messages::Vector3 {
+    foxglove::messages::Vector3 {
+        x: v.x,
+        y: v.y,
+        z: v.z,
+    }
+}
+
+fn json_str(s: &str) -> String {
+    serde_json::Value::String(s.to_string()).to_string()
 }
 
 /// Runs `process` on `input` with the survey `survey_path`.
@@ -519,68 +1077,548 @@ pub fn process(
             bail!("{}: topic {topic} has no messages", input.display());
         }
     }
+    let run_meta = read_metadata(input, "pignav.run")?.unwrap_or_default();
+    let meters_per_tick: f64 = match run_meta.get("odometer.meters_per_tick") {
+        Some(s) => s
+            .parse()
+            .ok()
+            .filter(|v: &f64| v.is_finite() && *v > 0.0)
+            .with_context(|| format!("{}: metadata pignav.run odometer.meters_per_tick = `{s}` is not a positive number", input.display()))?,
+        None => bail!("{}: metadata pignav.run has no odometer.meters_per_tick", input.display()),
+    };
+    let out_dir = output
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    let markers: BTreeMap<String, SurveyMarker> = survey
+        .of_kind(MarkerKind::Marker)
+        .map(|m| (m.id.clone(), m.clone()))
+        .collect();
+    let cfg = FilterConfig {
+        class: SensorClass::default(),
+        ..FilterConfig::default()
+    };
     let period_ns = (1e9 / opts.rate_hz).round() as u64;
-    let fix_period_ns = (1e9 / opts.fix_rate_hz).round() as u64;
-    let nav = FreeInertial {
-        phase: Phase::Trap {
+    let (t_first, t_last) = (summary.message_start_time_ns, summary.message_end_time_ns);
+
+    // Pass 1: alignment and the forward filter.
+    let fwd_stage = ForwardStage {
+        phase: FwdPhase::Trap(TrapAligner {
             window: QuietWindow::new(),
             first_ticks: None,
             recent: VecDeque::new(),
-        },
-        launch_start,
-        heading_rad: baseline_heading_rad(&launch_start, &launch_end),
+            launch_start,
+            heading_rad: baseline_heading_rad(&launch_start, &launch_end),
+        }),
+        cfg: cfg.clone(),
+        aiding: opts.aiding,
+        markers,
+        pass_time_sigma_s: opts.pass_time_sigma_s,
+        meters_per_tick,
         period_ns,
-        fix_period_ns,
         next_ns: 0,
-        next_fix_ns: 0,
-        epochs: 0,
     };
-    let mut writer = McapWriter::create(&output)?;
-    copy_all(input, &mut writer)?;
-    let smoothed = writer.channel::<msg::NavState>("/nav/smoothed")?;
-    let fix = writer.channel::<LocationFix>("/nav/fix")?;
-    let pose = writer.channel::<PoseInFrame>("/nav/pose")?;
-    let progress = Progress::new(
-        "navigate",
-        (summary.message_end_time_ns - summary.message_start_time_ns) / 1_000_000_000,
-        "s",
-        opts.quiet,
-    );
-    let sink = OutputSink {
-        writer,
-        smoothed,
-        fix,
-        pose,
-        alignment: None,
-        epochs: 0,
-        last: None,
-        progress,
-        start_ns: summary.message_start_time_ns,
-    };
+    let topics = ["/imu", "/odometer", "/marker_pass"];
     let mut g = Graph::new(16);
     let src = InputSource {
-        messages: IndexedMessages::open(input, &["/imu", "/odometer"], None, Order::Forward)?,
+        messages: IndexedMessages::open(input, &topics, None, Order::Forward)?,
         path: input.to_path_buf(),
+        reverse: false,
         last_imu_ns: None,
     };
     let port = g.source("read", src);
-    let port = g.stage("navigate", port, nav);
-    let ((mut writer, alignment, epochs, last), _stats) = g.finish("write", port, sink)?;
+    let port = g.stage("forward", port, fwd_stage);
+    let sink = PassSink::<FWD> {
+        spill: SpillWriter::create(&out_dir, "forward")?,
+        alignment: None,
+        done: None,
+        progress: Progress::new(
+            "forward",
+            (t_last - t_first) / 1_000_000_000,
+            "s",
+            opts.quiet,
+        ),
+        t0_ns: t_first,
+        t1_ns: t_last,
+    };
+    let ((fwd_spill, alignment, fwd_done), _) = g.finish("spill", port, sink)?;
     let alignment = alignment.context("navigation never started")?;
+    let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
+    let t_start = alignment_start(&fwd_spill)?;
+
+    // Pass 2: the backward filter from the forward end state with "no prior
+    // information" on the navigation errors, merged with the forward solution.
+    let (merged, bwd_done) = if opts.aiding == Aiding::None {
+        (None, None)
+    } else {
+        let class = &cfg.class;
+        let pb = initial_variances(
+            class,
+            Vector3::new(10.0, 10.0, 10.0),
+            0.1,
+            Vector3::new(
+                0.1f64.to_radians(),
+                0.1f64.to_radians(),
+                1.0f64.to_radians(),
+            ),
+        );
+        let f = &fwd_done.ekf;
+        let mut ekf = Ekf::new(f.state, &pb, Direction::Backward, cfg.clone())
+            .context("backward initial covariance is not positive definite")?;
+        ekf.gyro_bias_rad_s = f.gyro_bias_rad_s + f.gyro_gm_rad_s;
+        ekf.accel_bias_m_s2 = f.accel_bias_m_s2 + f.accel_gm_m_s2;
+        ekf.odo_scale = f.odo_scale;
+        ekf.odo_mis_rad = f.odo_mis_rad;
+        ekf.distance_m = fwd_done.ekf.distance_m;
+        let runner = Box::new(Runner {
+            ekf,
+            aiding: opts.aiding,
+            pending: None,
+            odo: OdometerWindow {
+                start: None,
+                meters_per_tick,
+                still_windows: 0,
+                excluded_since: vec![],
+            },
+            markers: survey
+                .of_kind(MarkerKind::Marker)
+                .map(|m| (m.id.clone(), m.clone()))
+                .collect(),
+            pass_time_sigma_s: opts.pass_time_sigma_s,
+            ins_distance_m: 0.0,
+            turn_rad: 0.0,
+            outcomes: vec![],
+            events: vec![],
+        });
+        let mut forward = fwd_spill.reader(true)?;
+        let next_fwd = forward.next_record()?.map(Box::new);
+        let stage = BackwardStage {
+            runner: Some(runner),
+            forward,
+            next_fwd,
+        };
+        let mut g = Graph::new(16);
+        let src = InputSource {
+            messages: IndexedMessages::open(
+                input,
+                &topics,
+                Some((t_start, f.state.t_ns + 1)),
+                Order::Reverse,
+            )?,
+            path: input.to_path_buf(),
+            reverse: true,
+            last_imu_ns: None,
+        };
+        let port = g.source("read", src);
+        let port = g.stage("backward", port, stage);
+        let sink = PassSink::<MERGED> {
+            spill: SpillWriter::create(&out_dir, "merged")?,
+            alignment: None,
+            done: None,
+            progress: Progress::new(
+                "backward",
+                (t_last - t_first) / 1_000_000_000,
+                "s",
+                opts.quiet,
+            ),
+            t0_ns: t_last,
+            t1_ns: t_first,
+        };
+        let ((m, _, done), _) = g.finish("spill", port, sink)?;
+        (Some(m), done)
+    };
+
+    // Pass 3: the output file.
+    write_output(
+        input,
+        &output,
+        opts,
+        &survey,
+        &alignment,
+        &fwd_spill,
+        merged.as_ref(),
+        &fwd_done,
+        bwd_done.as_deref(),
+        launch_start,
+        t_last,
+    )
+}
+
+/// Time of the first forward record (the start of navigation).
+fn alignment_start(spill: &Spill<FWD>) -> Result<u64> {
+    let mut r = spill.reader(false)?;
+    let first = r
+        .next_record()?
+        .context("the forward pass produced no epoch")?;
+    Ok(first[0].to_bits())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_output(
+    input: &Path,
+    output: &Path,
+    opts: &ProcessOptions,
+    survey: &Survey,
+    alignment: &AlignmentReport,
+    fwd_spill: &Spill<FWD>,
+    merged: Option<&Spill<MERGED>>,
+    fwd_done: &Runner,
+    bwd_done: Option<&Runner>,
+    launch_start: Geodetic,
+    t_end_ns: u64,
+) -> Result<ProcessSummary> {
+    let mut writer = McapWriter::create(output)?;
+    copy_all(input, &mut writer)?;
+    let ch_smoothed = writer.channel::<msg::NavState>("/nav/smoothed")?;
+    let ch_fix = writer.channel::<LocationFix>("/nav/fix")?;
+    let ch_pose = writer.channel::<PoseInFrame>("/nav/pose")?;
+    let ch_diag = if opts.diagnostics {
+        Some((
+            writer.channel::<msg::NavState>("/nav/forward")?,
+            writer.channel::<msg::NavState>("/nav/backward")?,
+        ))
+    } else {
+        None
+    };
+    let fix_period_ns = (1e9 / opts.fix_rate_hz).round() as u64;
+    let with_sigma = true;
+    // Marker passes (first pass of each id), sorted by time.
+    let mut passes: BTreeMap<String, u64> = BTreeMap::new();
+    // Wheel exclusions are the same episodes in both passes: report the forward ones.
+    let mut events: Vec<Event> = fwd_done.events.clone();
+    for m in IndexedMessages::open(input, &["/marker_pass"], None, Order::Forward)? {
+        let p: msg::MarkerPass = m?.decode()?;
+        if survey.get(&p.marker_id).is_none() {
+            events.push(Event::warn(
+                p.timestamp_ns,
+                format!(
+                    "marker pass at t={} ns names `{}`, which is not in the survey",
+                    p.timestamp_ns, p.marker_id
+                ),
+            ));
+        }
+        passes.entry(p.marker_id).or_insert(p.timestamp_ns);
+    }
+    let mut pass_queue: Vec<(u64, String)> =
+        passes.iter().map(|(id, t)| (*t, id.clone())).collect();
+    pass_queue.sort();
+    let mut pass_positions: BTreeMap<String, NavPoint> = BTreeMap::new();
+    let mut qi = 0;
+    let mut route: Vec<(f64, f64)> = Vec::new();
+    let mut last_route_dist = f64::NEG_INFINITY;
+    let total_dist = fwd_done.ekf.distance_m.max(fwd_done.ins_distance_m);
+    let route_step_m = (total_dist / 20_000.0).max(5.0);
+    let mut next_fix = 0u64;
+    let mut epochs = 0u64;
+    let mut last_point: Option<NavPoint> = None;
+    let r0 = ecef_to_enu_matrix(&launch_start);
+    let mut emit = |p: &NavPoint,
+                    diag: Option<(&NavPoint, &NavPoint)>,
+                    writer: &mut McapWriter|
+     -> Result<()> {
+        let s = &p.state;
+        let t = s.t_ns;
+        writer.write(&ch_smoothed, t, &nav_msg(p, with_sigma))?;
+        if let (Some((cf, cb)), Some((f, b))) = (&ch_diag, diag) {
+            writer.write(cf, t, &nav_msg(f, true))?;
+            writer.write(cb, t, &nav_msg(b, true))?;
+        }
+        let c = s.dcm();
+        let q0 = quat_from_dcm(&(r0 * ecef_to_enu_matrix(&s.pos).transpose() * c));
+        let qq = q0.quaternion();
+        writer.write(
+            &ch_pose,
+            t,
+            &PoseInFrame {
+                timestamp: Some(timestamp(t)),
+                frame_id: "launch_enu".into(),
+                pose: Some(Pose {
+                    position: Some(fv3(enu_from(&launch_start, &s.pos))),
+                    orientation: Some(foxglove::messages::Quaternion {
+                        x: qq.i,
+                        y: qq.j,
+                        z: qq.k,
+                        w: qq.w,
+                    }),
+                }),
+            },
+        )?;
+        if t >= next_fix {
+            next_fix = (t / fix_period_ns + 1) * fix_period_ns;
+            let e = euler_from_dcm(&c);
+            let var = p.pos_sigma_m.map(|x| x * x);
+            writer.write(
+                &ch_fix,
+                t,
+                &LocationFix {
+                    timestamp: Some(timestamp(t)),
+                    frame_id: "pig".into(),
+                    latitude: s.pos.lat_rad.to_degrees(),
+                    longitude: s.pos.lon_rad.to_degrees(),
+                    altitude: s.pos.height_m,
+                    position_covariance: vec![var.x, 0.0, 0.0, 0.0, var.y, 0.0, 0.0, 0.0, var.z],
+                    position_covariance_type: 2,
+                    heading: Some(e.heading_rad),
+                    velocity: Some(fv3(s.vel_enu_m_s)),
+                    color: None,
+                    metadata: vec![],
+                },
+            )?;
+        }
+        Ok(())
+    };
+    let mut handle = |p: NavPoint,
+                      diag: Option<(&NavPoint, &NavPoint)>,
+                      writer: &mut McapWriter|
+     -> Result<()> {
+        // Interpolate the solution at marker passes that fall before this epoch.
+        while qi < pass_queue.len() && pass_queue[qi].0 <= p.state.t_ns {
+            let (tp, id) = &pass_queue[qi];
+            let at = match &last_point {
+                Some(a) if a.state.t_ns < p.state.t_ns && *tp >= a.state.t_ns => {
+                    let w = (*tp - a.state.t_ns) as f64 / (p.state.t_ns - a.state.t_ns) as f64;
+                    let d = enu_from(&a.state.pos, &p.state.pos) * w;
+                    NavPoint {
+                        state: NavState {
+                            t_ns: *tp,
+                            pos: geodetic_at_enu(&a.state.pos, &d),
+                            ..a.state
+                        },
+                        distance_m: a.distance_m + (p.distance_m - a.distance_m) * w,
+                        pos_sigma_m: a.pos_sigma_m.zip_map(&p.pos_sigma_m, f64::max),
+                        ..*a
+                    }
+                }
+                _ => p,
+            };
+            pass_positions.insert(id.clone(), at);
+            qi += 1;
+        }
+        if p.distance_m - last_route_dist >= route_step_m {
+            route.push((
+                p.state.pos.lon_rad.to_degrees(),
+                p.state.pos.lat_rad.to_degrees(),
+            ));
+            last_route_dist = p.distance_m;
+        }
+        emit(&p, diag, writer)?;
+        epochs += 1;
+        last_point = Some(p);
+        Ok(())
+    };
+    match merged {
+        Some(m) => {
+            let mut r = m.reader(true)?;
+            while let Some(rec) = r.next_record()? {
+                let t = rec[0].to_bits();
+                let s = NavPoint::read(t, &rec[1..1 + POINT]);
+                let f = NavPoint::read(t, &rec[1 + POINT..1 + 2 * POINT]);
+                let b = NavPoint::read(t, &rec[1 + 2 * POINT..]);
+                handle(s, Some((&f, &b)), &mut writer)?;
+            }
+        }
+        None => {
+            let mut r = fwd_spill.reader(false)?;
+            while let Some(rec) = r.next_record()? {
+                let t = rec[0].to_bits();
+                let f = NavPoint::read(t, &rec[1..1 + POINT]);
+                handle(f, Some((&f, &f)), &mut writer)?;
+            }
+        }
+    }
+    if let Some(p) = last_point {
+        route.push((
+            p.state.pos.lon_rad.to_degrees(),
+            p.state.pos.lat_rad.to_degrees(),
+        ));
+    }
+
+    // /nav/markers: every surveyed point, with its residual against the solution.
+    let mut outcomes: Vec<&MarkerOutcome> = fwd_done.outcomes.iter().collect();
+    if let Some(b) = bwd_done {
+        outcomes.extend(b.outcomes.iter());
+    }
+    let ch_markers = writer.channel::<msg::MarkerResidual>("/nav/markers")?;
+    let (mut used_count, mut rejected_count) = (0, 0);
+    let mut verdicts: BTreeMap<String, String> = BTreeMap::new();
+    let mut residual_msgs = Vec::new();
+    for m in &survey.markers {
+        let fix = Geodetic::from_deg(m.latitude_deg, m.longitude_deg, m.height_m);
+        let mine: Vec<&&MarkerOutcome> = outcomes.iter().filter(|o| o.id == m.id).collect();
+        let used = m.kind == MarkerKind::Marker && mine.iter().any(|o| o.accepted);
+        let rejected: Vec<String> = mine
+            .iter()
+            .filter(|o| !o.accepted)
+            .map(|o| format!("{:?} NIS {:.1}", o.direction, o.nis).to_lowercase())
+            .collect();
+        let (t_msg, pass_time, residual, sigma, distance) =
+            match (passes.get(&m.id), pass_positions.get(&m.id)) {
+                (Some(&tp), Some(p)) => {
+                    let r = enu_from(&p.state.pos, &fix);
+                    let sig = Vector3::new(
+                        p.pos_sigma_m.x.hypot(m.sigma_horizontal_m),
+                        p.pos_sigma_m.y.hypot(m.sigma_horizontal_m),
+                        p.pos_sigma_m.z.hypot(m.sigma_vertical_m),
+                    );
+                    (tp, tp, r, sig, p.distance_m)
+                }
+                (Some(&tp), None) => (tp, tp, Vector3::zeros(), Vector3::zeros(), 0.0),
+                (None, _) => (t_end_ns, 0, Vector3::zeros(), Vector3::zeros(), 0.0),
+            };
+        let reason = if !passes.contains_key(&m.id) {
+            if m.kind != MarkerKind::LaunchStart {
+                events.push(Event::warn(
+                    t_end_ns,
+                    format!("marker {} ({}) was never passed", m.id, m.kind.as_str()),
+                ));
+            }
+            "not passed".to_string()
+        } else if !rejected.is_empty() {
+            rejected_count += 1;
+            let text = format!(
+                "gated: {}; residual E {:.2} N {:.2} U {:.2} m",
+                rejected.join(", "),
+                residual.x,
+                residual.y,
+                residual.z
+            );
+            events.push(Event::warn(
+                pass_time,
+                format!("marker {} rejected ({text})", m.id),
+            ));
+            text
+        } else {
+            match m.kind {
+                MarkerKind::Control => "control: never used for correction".to_string(),
+                MarkerKind::LaunchStart | MarkerKind::LaunchEnd => {
+                    "launch trap point: gives the initial heading".to_string()
+                }
+                MarkerKind::Marker if opts.aiding != Aiding::Full => {
+                    format!("aiding {}: markers not used", opts.aiding.as_str())
+                }
+                MarkerKind::Marker if !used => "pass outside the navigated span".to_string(),
+                MarkerKind::Marker => String::new(),
+            }
+        };
+        if used && rejected.is_empty() {
+            used_count += 1;
+        }
+        verdicts.insert(
+            m.id.clone(),
+            if used && rejected.is_empty() {
+                "used".into()
+            } else if !rejected.is_empty() {
+                "rejected".into()
+            } else {
+                reason.split(':').next().unwrap_or("").to_string()
+            },
+        );
+        residual_msgs.push(msg::MarkerResidual {
+            timestamp_ns: t_msg,
+            marker_id: m.id.clone(),
+            kind: m.kind.as_str().into(),
+            pass_time_ns: pass_time,
+            residual_enu_m: Some(residual.into()),
+            residual_sigma_enu_m: Some(sigma.into()),
+            used: used && rejected.is_empty(),
+            reason,
+            distance_m: distance,
+        });
+    }
+    residual_msgs.sort_by_key(|r| r.timestamp_ns);
+    for r in &residual_msgs {
+        writer.write(&ch_markers, r.timestamp_ns, r)?;
+    }
+
+    // /nav/route: the route (decimated) and the survey points with their verdicts.
+    let mut features = vec![format!(
+        "{{\"type\":\"Feature\",\"properties\":{{\"name\":\"route\"}},\"geometry\":{{\"type\":\"LineString\",\"coordinates\":[{}]}}}}",
+        route
+            .iter()
+            .map(|(lon, lat)| format!("[{lon:.8},{lat:.8}]"))
+            .collect::<Vec<_>>()
+            .join(",")
+    )];
+    for m in &survey.markers {
+        features.push(format!(
+            "{{\"type\":\"Feature\",\"properties\":{{\"name\":{},\"kind\":{},\"verdict\":{}}},\"geometry\":{{\"type\":\"Point\",\"coordinates\":[{:.8},{:.8}]}}}}",
+            json_str(&m.id),
+            json_str(m.kind.as_str()),
+            json_str(verdicts.get(&m.id).map(String::as_str).unwrap_or("")),
+            m.longitude_deg,
+            m.latitude_deg
+        ));
+    }
+    let ch_route = writer.channel::<GeoJson>("/nav/route")?;
+    let t_route = last_point.map(|p| p.state.t_ns).unwrap_or(t_end_ns);
+    writer.write(
+        &ch_route,
+        t_route,
+        &GeoJson {
+            geojson: format!(
+                "{{\"type\":\"FeatureCollection\",\"features\":[{}]}}",
+                features.join(",")
+            ),
+        },
+    )?;
+
+    // /nav/events.
+    events.push(Event::info(
+        alignment.window_end_ns,
+        format!(
+            "aligned: roll {:.4} deg, pitch {:.4} deg, heading {:.4} deg ({})",
+            alignment.roll_deg,
+            alignment.pitch_deg,
+            alignment.heading_deg,
+            alignment.heading_source
+        ),
+    ));
+    events.sort_by(|a, b| (a.t_ns, &a.text).cmp(&(b.t_ns, &b.text)));
+    events.dedup_by(|a, b| a.text == b.text);
+    let ch_events = writer.channel::<Log>("/nav/events")?;
+    let warnings = events.iter().filter(|e| e.level >= 3).count();
+    for e in &events {
+        writer.write(
+            &ch_events,
+            e.t_ns,
+            &Log {
+                timestamp: Some(timestamp(e.t_ns)),
+                level: e.level,
+                message: e.text.clone(),
+                name: "pignav".into(),
+                file: String::new(),
+                line: 0,
+            },
+        )?;
+    }
+
     let mut meta = BTreeMap::new();
     meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
-    meta.insert("aiding".to_string(), "none".to_string());
+    meta.insert("aiding".to_string(), opts.aiding.as_str().to_string());
     meta.insert("rate_hz".to_string(), opts.rate_hz.to_string());
+    meta.insert(
+        "pass_time_sigma_s".to_string(),
+        opts.pass_time_sigma_s.to_string(),
+    );
     meta.insert("calibration".to_string(), "none".to_string());
-    meta.insert("input".to_string(), input.display().to_string());
-    meta.insert("survey".to_string(), survey_path.display().to_string());
-    meta.insert("alignment".to_string(), serde_json::to_string(&alignment)?);
+    meta.insert("survey".to_string(), survey_path_name(input, survey));
+    meta.insert("alignment".to_string(), serde_json::to_string(alignment)?);
+    meta.insert("markers_used".to_string(), used_count.to_string());
+    meta.insert("markers_rejected".to_string(), rejected_count.to_string());
     writer.write_metadata("pignav.processing", &meta)?;
     writer.finish()?;
     Ok(ProcessSummary {
-        output,
-        alignment,
+        output: output.to_path_buf(),
+        alignment: alignment.clone(),
         nav_epochs: epochs,
-        distance_m: last.map(|s| s.distance_m).unwrap_or(0.0),
+        distance_m: last_point.map(|p| p.distance_m).unwrap_or(0.0),
+        markers_used: used_count,
+        markers_rejected: rejected_count,
+        warnings,
     })
+}
+
+fn survey_path_name(_input: &Path, survey: &Survey) -> String {
+    format!("{} points", survey.markers.len())
 }

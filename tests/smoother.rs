@@ -1,0 +1,141 @@
+//! The default `pignav process` (odometer, zero velocity and markers; forward
+//! and backward filters merged) through the CLI, on the shipped fixture.
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::ok;
+use pignav::io::{IndexedMessages, Order, read_summary};
+use pignav::markers::{MarkerKind, Survey};
+use pignav::msg::{MarkerResidual, NavState};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/demo").join(name)
+}
+
+fn process(survey: &Path, out: &Path, extra: &[&str]) {
+    let run = fixture("run.mcap");
+    let mut args = vec![
+        "process",
+        run.to_str().unwrap(),
+        "--markers",
+        survey.to_str().unwrap(),
+        "-q",
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    ok(&args);
+}
+
+fn evaluate(out: &Path, survey: &Path) -> serde_json::Value {
+    let truth = fixture("truth.mcap");
+    let o = ok(&[
+        "evaluate",
+        out.to_str().unwrap(),
+        "--truth",
+        truth.to_str().unwrap(),
+        "--markers",
+        survey.to_str().unwrap(),
+        "--json",
+    ]);
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+fn residuals(out: &Path) -> Vec<MarkerResidual> {
+    IndexedMessages::open(out, &["/nav/markers"], None, Order::Forward)
+        .unwrap()
+        .map(|m| m.unwrap().decode().unwrap())
+        .collect()
+}
+
+#[test]
+fn smoothed_output_is_accurate_complete_and_deterministic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.mcap");
+    let survey = fixture("markers.csv");
+    process(&survey, &out, &["--diagnostics"]);
+    let s = read_summary(&out).unwrap();
+    let n = |t: &str| s.message_count_by_topic.get(t).copied().unwrap_or(0);
+    for t in ["/nav/smoothed", "/nav/fix", "/nav/pose", "/nav/forward", "/nav/backward", "/nav/route", "/nav/events"] {
+        assert!(n(t) > 0, "{t} missing");
+    }
+    assert_eq!(n("/nav/markers") as usize, Survey::read_path(&survey).unwrap().markers.len());
+    let first: NavState = IndexedMessages::open(&out, &["/nav/smoothed"], None, Order::Forward)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .decode()
+        .unwrap();
+    let sig = first.position_sigma_enu.expect("the smoothed solution carries its sigmas");
+    assert!(sig.x > 0.0 && sig.z > 0.0);
+    let e = evaluate(&out, &survey);
+    // The accuracy benchmark (BENCHMARKS.md) measures ~0.15 m at 80 % for 500-1000 m
+    // spacing; a 2 km fixture with 3 markers and a 0.3 deg launch heading is a harder
+    // case, so this guards against gross regressions with a 2x margin: 0.6 m.
+    let h80 = e["horizontal_m"]["p80"].as_f64().unwrap();
+    let v80 = e["vertical_m"]["p80"].as_f64().unwrap();
+    assert!(h80 < 0.6 && v80 < 0.6, "H80 {h80} V80 {v80}");
+    // The smoother beats the forward filter alone.
+    let truth = fixture("truth.mcap");
+    let f = ok(&["evaluate", out.to_str().unwrap(), "--truth", truth.to_str().unwrap(), "--topic", "/nav/forward", "--json"]);
+    let f: serde_json::Value = serde_json::from_slice(&f.stdout).unwrap();
+    assert!(f["horizontal_m"]["p95"].as_f64().unwrap() > e["horizontal_m"]["p95"].as_f64().unwrap());
+    // Byte-identical on a second run.
+    let again = tmp.path().join("again.mcap");
+    process(&survey, &again, &["--diagnostics"]);
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&again).unwrap());
+}
+
+/// Rewrites the fixture survey with `edit` applied to the marker `id`.
+fn edited_survey(dir: &Path, id: &str, edit: impl Fn(&mut pignav::markers::SurveyMarker)) -> PathBuf {
+    let mut s = Survey::read_path(&fixture("markers.csv")).unwrap();
+    edit(s.markers.iter_mut().find(|m| m.id == id).unwrap());
+    let p = dir.join(format!("survey-{id}.csv"));
+    s.write(std::fs::File::create(&p).unwrap()).unwrap();
+    p
+}
+
+#[test]
+fn a_blunder_marker_is_rejected_and_does_not_corrupt_the_solution() {
+    let tmp = tempfile::tempdir().unwrap();
+    // 20 m north: within the simulator's 5-50 m blunder range.
+    let bad = edited_survey(tmp.path(), "M002", |m| m.latitude_deg += 20.0 / 111_250.0);
+    let out = tmp.path().join("out.mcap");
+    process(&bad, &out, &[]);
+    let r = residuals(&out);
+    let m = r.iter().find(|r| r.marker_id == "M002").unwrap();
+    assert!(!m.used && m.reason.starts_with("gated"), "{m:?}");
+    // Its residual shows the blunder (north, about 20 m).
+    assert!((m.residual_enu_m.unwrap().y - 20.0).abs() < 2.0, "{m:?}");
+    let e = evaluate(&out, &bad);
+    assert!(e["horizontal_m"]["p95"].as_f64().unwrap() < 1.5, "{e}");
+    let events: Vec<String> = IndexedMessages::open(&out, &["/nav/events"], None, Order::Forward)
+        .unwrap()
+        .map(|m| m.unwrap().decode::<foxglove::messages::Log>().unwrap().message)
+        .collect();
+    assert!(events.iter().any(|e| e.contains("marker M002 rejected")), "{events:?}");
+}
+
+#[test]
+fn control_markers_are_never_used_and_their_residuals_reported() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = edited_survey(tmp.path(), "M003", |m| m.kind = MarkerKind::Control);
+    let out = tmp.path().join("out.mcap");
+    process(&s, &out, &[]);
+    let r = residuals(&out);
+    let c = r.iter().find(|r| r.marker_id == "M003").unwrap();
+    assert!(!c.used && c.reason.starts_with("control"), "{c:?}");
+    assert!(c.pass_time_ns > 0);
+    let res = c.residual_enu_m.unwrap();
+    // An independent check point: its residual is the solution's error plus DGPS
+    // noise (0.1 m); a few decimetres, far from zero-by-construction.
+    assert!(res.x.hypot(res.y) < 2.0, "{c:?}");
+    let used = r.iter().filter(|r| r.used).count();
+    assert!(used >= 1);
+    // `--aiding odometer` uses no markers at all.
+    let out2 = tmp.path().join("odo.mcap");
+    process(&s, &out2, &["--aiding", "odometer"]);
+    assert!(residuals(&out2).iter().all(|r| !r.used));
+}
