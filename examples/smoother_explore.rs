@@ -103,7 +103,7 @@ fn pass(
                     .collect();
                 let ds = good.iter().sum::<i64>() as f64 / good.len() as f64 * 0.003;
                 still = if max == 0 { still + 1 } else { 0 };
-                if still >= 2 {
+                if still >= 2 && std::env::var("NOZUPT").is_err() {
                     ekf.update_zero_velocity()?;
                 } else {
                     ekf.update_odometer(
@@ -266,7 +266,9 @@ fn main() -> anyhow::Result<()> {
         (vec![], vec![], vec![], vec![], vec![], vec![]);
     for (i, (t, f, b, s)) in merged.iter().enumerate() {
         let tr = nav(tmap[t]);
-        if std::env::var("PRINT").is_ok() && i % 300 == 0 {
+        let near = std::env::var("NEAR").ok().and_then(|v| v.parse::<f64>().ok());
+        let show = match near { Some(c) => (tmap[t].distance_m - c).abs() < 15.0 && i % 3 == 0, None => i % 300 == 0 };
+        if std::env::var("PRINT").is_ok() && show {
             let df = enu_from(&tr.pos, &f.pos);
             let db = enu_from(&tr.pos, &b.pos);
             let dh = |x: &NavState| {

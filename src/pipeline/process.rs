@@ -1474,7 +1474,7 @@ fn write_output(
                 ));
             }
             "not passed".to_string()
-        } else if !rejected.is_empty() {
+        } else if !rejected.is_empty() && !used {
             rejected_count += 1;
             let text = format!(
                 "gated: {}; residual E {:.2} N {:.2} U {:.2} m",
@@ -1487,6 +1487,12 @@ fn write_output(
                 pass_time,
                 format!("marker {} rejected ({text})", m.id),
             ));
+            text
+        } else if !rejected.is_empty() {
+            // Used by one filter, gated by the other: it shaped the smoothed
+            // solution on one side only. Say so; the user decides.
+            let text = format!("used in part: gated by {}", rejected.join(", "));
+            events.push(Event::warn(pass_time, format!("marker {} {text}", m.id)));
             text
         } else {
             match m.kind {
@@ -1501,13 +1507,15 @@ fn write_output(
                 MarkerKind::Marker => String::new(),
             }
         };
-        if used && rejected.is_empty() {
+        if used {
             used_count += 1;
         }
         verdicts.insert(
             m.id.clone(),
             if used && rejected.is_empty() {
                 "used".into()
+            } else if used {
+                "used in part".into()
             } else if !rejected.is_empty() {
                 "rejected".into()
             } else {
@@ -1521,7 +1529,7 @@ fn write_output(
             pass_time_ns: pass_time,
             residual_enu_m: Some(residual.into()),
             residual_sigma_enu_m: Some(sigma.into()),
-            used: used && rejected.is_empty(),
+            used,
             reason,
             distance_m: distance,
         });
