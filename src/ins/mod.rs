@@ -48,17 +48,18 @@ impl NavState {
 
 /// Coning-corrected body rotation vector and rotation/sculling-corrected
 /// velocity increment of sample `cur`, using the sample before it.
-#[inline]
+#[inline(always)]
 pub fn compensate(prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> (Vector3<f64>, Vector3<f64>) {
     let (a, v) = (cur.dtheta_rad, cur.dv_m_s);
     let mut phi = a;
     // Rotation compensation to third order: for a constant rate and body-fixed
     // specific force, ∫C(t) f dt = Δv + ½Δθ×Δv + (1/6)Δθ×(Δθ×Δv) exactly to
     // O(Δθ³); the third-order term matters in 3 D elbows at speed (ω ≈ 2 rad/s).
-    let mut dv = v + 0.5 * a.cross(&v) + a.cross(&a.cross(&v)) / 6.0;
+    // Constant reciprocals (multiplications, not divisions; 1 ulp of a tiny term).
+    let mut dv = v + 0.5 * a.cross(&v) + a.cross(&a.cross(&v)) * (1.0 / 6.0);
     if let Some(p) = prev {
-        phi += p.dtheta_rad.cross(&a) / 12.0;
-        dv += (p.dtheta_rad.cross(&v) + p.dv_m_s.cross(&a)) / 12.0;
+        phi += p.dtheta_rad.cross(&a) * (1.0 / 12.0);
+        dv += (p.dtheta_rad.cross(&v) + p.dv_m_s.cross(&a)) * (1.0 / 12.0);
     }
     (phi, dv)
 }
@@ -67,7 +68,7 @@ pub fn compensate(prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> (Vector3<f
 /// interval (|v| < 1e-3 rad) a series is used: the first omitted terms are
 /// |v|⁶/46080 and |v|⁶/645120, below 1e-22, so it equals
 /// `UnitQuaternion::from_scaled_axis` to rounding without sqrt, sin or cos.
-#[inline]
+#[inline(always)]
 fn rot(v: Vector3<f64>) -> UnitQuaternion<f64> {
     let t2 = v.norm_squared();
     if t2 < 1e-6 {
@@ -76,45 +77,48 @@ fn rot(v: Vector3<f64>) -> UnitQuaternion<f64> {
         let k = 0.5 - t2 * (1.0 / 48.0 - t2 * (1.0 / 3840.0));
         UnitQuaternion::new_unchecked(Quaternion::new(w, k * v.x, k * v.y, k * v.z))
     } else {
-        UnitQuaternion::from_scaled_axis(v)
+        rot_cold(v)
     }
+}
+
+#[cold]
+#[inline(never)]
+fn rot_cold(v: Vector3<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_scaled_axis(v)
 }
 
 /// Renormalizes a quaternion that is unit to within rounding of a few
 /// products: q (3 − |q|²)/2, the first-order Newton step for 1/|q|, whose
 /// error is O((|q|² − 1)²) ≈ 1e-32, so no sqrt or division per step.
-#[inline]
+#[inline(always)]
 fn renormalize(q: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
     let q = q.into_inner();
     let n2 = q.norm_squared();
     if (n2 - 1.0).abs() < 1e-8 {
         UnitQuaternion::new_unchecked(q * (1.5 - 0.5 * n2))
     } else {
-        UnitQuaternion::new_normalize(q)
+        normalize_cold(q)
     }
 }
 
-/// sin and cos of `lat + d` from those of `lat`, for the tiny latitude change
-/// within one step (|d| < 1e-6 rad, i.e. 6 m): the series to d² is exact to
-/// rounding (the omitted d³/6 < 2e-19); otherwise evaluated directly.
-#[inline]
-fn sin_cos_near(lat: f64, sin: f64, cos: f64, d: f64) -> (f64, f64) {
-    if d.abs() < 1e-6 {
-        let h = 0.5 * d * d;
-        (sin + cos * d - sin * h, cos - sin * d - cos * h)
-    } else {
-        (lat + d).sin_cos()
-    }
+#[cold]
+#[inline(never)]
+fn normalize_cold(q: Quaternion<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::new_normalize(q)
 }
 
-/// The position-dependent Earth terms at one (mid-interval) position, with
-/// one sqrt and a few divisions; the same formulas as `crate::earth`
-/// (WGS84 radii, Somigliana gravity with the height terms, Earth rate), with
-/// sin/cos of latitude given.
-#[derive(Clone, Copy)]
+/// The position-dependent Earth terms at one position; the same formulas as
+/// `crate::earth` (WGS84 radii, Somigliana gravity with the height terms,
+/// Earth rate). The east components of the Earth rate and of gravity are
+/// zero and not stored.
+#[derive(Clone, Copy, Debug)]
 struct EarthAt {
-    w_ie: Vector3<f64>,
-    g: Vector3<f64>,
+    /// Earth rate, north and up: Ω cos φ, Ω sin φ.
+    w_n: f64,
+    w_u: f64,
+    /// Gravity, north and up.
+    g_n: f64,
+    g_u: f64,
     /// 1/(M + h).
     inv_rm: f64,
     /// 1/(N + h).
@@ -126,126 +130,268 @@ struct EarthAt {
 }
 
 impl EarthAt {
-    #[inline]
-    fn new(pos: Geodetic, sin: f64, cos: f64) -> Self {
-        use crate::earth::{A_M, E2, F, GAMMA_E_M_S2, M_GRAV, OMEGA_IE_RAD_S, SOMIGLIANA_K};
-        let s2 = sin * sin;
-        let h = pos.height_m;
-        // r = 1/√(1 − e² sin²φ): N = a r, M = a (1 − e²) r³.
-        let r = 1.0 / (1.0 - E2 * s2).sqrt();
-        let rn = A_M * r + h;
-        let rm = A_M * (1.0 - E2) * (r * r * r) + h;
-        let gamma = GAMMA_E_M_S2 * (1.0 + SOMIGLIANA_K * s2) * r;
-        let g = gamma
-            * (1.0 - 2.0 / A_M * (1.0 + F + M_GRAV - 2.0 * F * s2) * h + 3.0 * h * h / (A_M * A_M));
-        let inv_rn = 1.0 / rn;
-        let inv_rn_cos = 1.0 / (rn * cos);
-        Self {
-            w_ie: Vector3::new(0.0, OMEGA_IE_RAD_S * cos, OMEGA_IE_RAD_S * sin),
-            g: Vector3::new(0.0, -8.08e-9 * h * (2.0 * sin * cos), -g),
-            inv_rm: 1.0 / rm,
-            inv_rn,
-            tan_inv_rn: sin * inv_rn_cos,
-            inv_rn_cos,
+    /// self + a d + b e, field by field.
+    #[inline(always)]
+    fn lin(&self, a: f64, d: &EarthAt, b: f64, e: &EarthAt) -> EarthAt {
+        EarthAt {
+            w_n: self.w_n + a * d.w_n + b * e.w_n,
+            w_u: self.w_u + a * d.w_u + b * e.w_u,
+            g_n: self.g_n + a * d.g_n + b * e.g_n,
+            g_u: self.g_u + a * d.g_u + b * e.g_u,
+            inv_rm: self.inv_rm + a * d.inv_rm + b * e.inv_rm,
+            inv_rn: self.inv_rn + a * d.inv_rn + b * e.inv_rn,
+            tan_inv_rn: self.tan_inv_rn + a * d.tan_inv_rn + b * e.tan_inv_rn,
+            inv_rn_cos: self.inv_rn_cos + a * d.inv_rn_cos + b * e.inv_rn_cos,
         }
     }
 
-    /// The terms at the midpoint of `base` and `b` (lat, lon and height
-    /// averaged), with sin/cos from those of `base.lat_rad`.
-    #[inline]
-    fn mid(base: &Geodetic, sin: f64, cos: f64, b: &Geodetic) -> Self {
-        let pos = Geodetic {
-            lat_rad: 0.5 * (base.lat_rad + b.lat_rad),
-            lon_rad: 0.5 * (base.lon_rad + b.lon_rad),
-            height_m: 0.5 * (base.height_m + b.height_m),
-        };
-        let (s, c) = sin_cos_near(base.lat_rad, sin, cos, pos.lat_rad - base.lat_rad);
-        Self::new(pos, s, c)
-    }
-
-    /// ζ = (ω_ie + ω_en) Δt and g − (2ω_ie + ω_en) × v for the mid velocity `vel`.
-    #[inline]
-    fn rates(&self, vel: &Vector3<f64>, dt_s: f64) -> (Vector3<f64>, Vector3<f64>) {
-        let w_en = Vector3::new(
+    /// ω_en for the velocity `vel`.
+    #[inline(always)]
+    fn w_en(&self, vel: &Vector3<f64>) -> Vector3<f64> {
+        Vector3::new(
             -vel.y * self.inv_rm,
             vel.x * self.inv_rn,
             vel.x * self.tan_inv_rn,
-        );
-        let zeta = (self.w_ie + w_en) * dt_s;
-        let accel = self.g - (2.0 * self.w_ie + w_en).cross(vel);
-        (zeta, accel)
+        )
+    }
+
+    /// ζ = (ω_ie + ω_en) Δt for the mid velocity `vel`.
+    #[inline(always)]
+    fn zeta(&self, vel: &Vector3<f64>, dt_s: f64) -> Vector3<f64> {
+        let w_en = self.w_en(vel);
+        Vector3::new(w_en.x, self.w_n + w_en.y, self.w_u + w_en.z) * dt_s
+    }
+
+    /// ζ = (ω_ie + ω_en) Δt and g − (2ω_ie + ω_en) × v for the mid velocity `vel`.
+    #[inline(always)]
+    fn rates(&self, vel: &Vector3<f64>, dt_s: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let w_en = self.w_en(vel);
+        let zeta = Vector3::new(w_en.x, self.w_n + w_en.y, self.w_u + w_en.z) * dt_s;
+        let c = Vector3::new(w_en.x, 2.0 * self.w_n + w_en.y, 2.0 * self.w_u + w_en.z).cross(vel);
+        (zeta, Vector3::new(-c.x, self.g_n - c.y, self.g_u - c.z))
     }
 
     /// Geodetic position change over `dt_s` at mid velocity `vel` (Groves eq. 2.111).
-    #[inline]
+    #[inline(always)]
     fn pos_increment(&self, vel: &Vector3<f64>, dt_s: f64) -> Vector3<f64> {
         Vector3::new(vel.y * self.inv_rm, vel.x * self.inv_rn_cos, vel.z) * dt_s
     }
 }
 
+/// Largest height change for the first-order update of the Earth terms:
+/// the neglected second-order terms are below (Δh/R)² ≈ 6e-15 relative.
+const LIN_MAX_DH_M: f64 = 0.5;
+/// Largest latitude change (times 1 + |tan φ|) for the first-order update
+/// (0.6 m at mid latitudes, some 30 IMU intervals at 3 m/s and 200 Hz): the
+/// neglected terms are below Δφ²(1 + 2 tan²φ)/2 ≤ 1e-14 relative, ~1e-17
+/// for the change over one interval.
+const LIN_MAX_DLAT_RAD: f64 = 1e-7;
+
+/// The Earth terms at an anchor position and their partial derivatives in
+/// latitude and height, for the terms at nearby positions by a first-order
+/// update (a few multiply–adds instead of a sin/cos, a sqrt and three
+/// divisions). Within one IMU interval the position changes by ~1e-9 rad
+/// and a few mm, so the neglected second-order terms are ~1e-17 relative,
+/// below the rounding of the terms themselves (1e-16).
+#[derive(Clone, Copy, Debug)]
+struct EarthLin {
+    lat_rad: f64,
+    height_m: f64,
+    /// 1 + |tan φ|, scaling the latitude range of the update.
+    tan1: f64,
+    at: EarthAt,
+    d_lat: EarthAt,
+    d_h: EarthAt,
+}
+
+impl EarthLin {
+    #[inline(always)]
+    fn new(lat_rad: f64, height_m: f64) -> Self {
+        let (sin, cos) = lat_rad.sin_cos();
+        Self::from_sin_cos(lat_rad, height_m, sin, cos)
+    }
+
+    /// As `new`, with sin φ and cos φ given.
+    #[inline(always)]
+    fn from_sin_cos(lat_rad: f64, height_m: f64, sin: f64, cos: f64) -> Self {
+        use crate::earth::{A_M, E2, F, GAMMA_E_M_S2, M_GRAV, OMEGA_IE_RAD_S, SOMIGLIANA_K};
+        let s2 = sin * sin;
+        let sc = sin * cos;
+        let h = height_m;
+        // r = 1/√(1 − e² sin²φ): N = a r, M = a (1 − e²) r³.
+        let r = 1.0 / (1.0 - E2 * s2).sqrt();
+        let r2 = r * r;
+        let n = A_M * r;
+        let m = A_M * (1.0 - E2) * (r * r2);
+        let rn = n + h;
+        let rm = m + h;
+        let gamma = GAMMA_E_M_S2 * (1.0 + SOMIGLIANA_K * s2) * r;
+        let hc = 1.0 + F + M_GRAV - 2.0 * F * s2;
+        let hf = 1.0 - 2.0 / A_M * hc * h + h * h * (3.0 / (A_M * A_M));
+        let inv_rn = 1.0 / rn;
+        let inv_rn_cos = 1.0 / (rn * cos);
+        let inv_rm = 1.0 / rm;
+        let at = EarthAt {
+            w_n: OMEGA_IE_RAD_S * cos,
+            w_u: OMEGA_IE_RAD_S * sin,
+            g_n: -8.08e-9 * h * (2.0 * sc),
+            g_u: -(gamma * hf),
+            inv_rm,
+            inv_rn,
+            tan_inv_rn: sin * inv_rn_cos,
+            inv_rn_cos,
+        };
+        // ∂/∂φ: dr/dφ = e² sinφ cosφ r³, so dN/dφ = N e² sc r², dM/dφ = 3 M e² sc r².
+        let inv_c = inv_rn_cos * rn;
+        let tan = sin * inv_c;
+        let d_inv_rn = -(inv_rn * inv_rn) * (n * E2 * sc * r2);
+        let d_inv_rm = -(inv_rm * inv_rm) * (3.0 * m * E2 * sc * r2);
+        let d_inv_rn_cos = d_inv_rn * inv_c + inv_rn_cos * tan;
+        let d_gamma =
+            GAMMA_E_M_S2 * sc * r * (2.0 * SOMIGLIANA_K + (1.0 + SOMIGLIANA_K * s2) * E2 * r2);
+        let d_hf = 8.0 * F / A_M * sc * h;
+        let d_lat = EarthAt {
+            w_n: -OMEGA_IE_RAD_S * sin,
+            w_u: OMEGA_IE_RAD_S * cos,
+            g_n: -8.08e-9 * h * (2.0 * (cos * cos - s2)),
+            g_u: -(d_gamma * hf + gamma * d_hf),
+            inv_rm: d_inv_rm,
+            inv_rn: d_inv_rn,
+            tan_inv_rn: cos * inv_rn_cos + sin * d_inv_rn_cos,
+            inv_rn_cos: d_inv_rn_cos,
+        };
+        // ∂/∂h.
+        let dh_inv_rn_cos = -inv_rn * inv_rn_cos;
+        let d_h = EarthAt {
+            w_n: 0.0,
+            w_u: 0.0,
+            g_n: -8.08e-9 * (2.0 * sc),
+            g_u: gamma * (2.0 / A_M * hc - h * (6.0 / (A_M * A_M))),
+            inv_rm: -(inv_rm * inv_rm),
+            inv_rn: -(inv_rn * inv_rn),
+            tan_inv_rn: sin * dh_inv_rn_cos,
+            inv_rn_cos: dh_inv_rn_cos,
+        };
+        Self {
+            lat_rad,
+            height_m,
+            tan1: 1.0 + tan.abs(),
+            at,
+            d_lat,
+            d_h,
+        }
+    }
+
+    /// The terms at (`lat_rad`, `height_m`) by the first-order update, if
+    /// within its range.
+    #[inline(always)]
+    fn eval(&self, lat_rad: f64, height_m: f64) -> Option<EarthAt> {
+        let dl = lat_rad - self.lat_rad;
+        let dh = height_m - self.height_m;
+        if dl.abs() * self.tan1 <= LIN_MAX_DLAT_RAD && dh.abs() <= LIN_MAX_DH_M {
+            Some(self.at.lin(dl, &self.d_lat, dh, &self.d_h))
+        } else {
+            None
+        }
+    }
+
+    /// The terms at (`lat_rad`, `height_m`): the first-order update within
+    /// its range, else evaluated directly.
+    #[inline(always)]
+    fn near(&self, lat_rad: f64, height_m: f64) -> EarthAt {
+        match self.eval(lat_rad, height_m) {
+            Some(e) => e,
+            None => earth_at_cold(lat_rad, height_m),
+        }
+    }
+}
+
+#[cold]
+#[inline(never)]
+fn earth_at_cold(lat_rad: f64, height_m: f64) -> EarthAt {
+    EarthLin::new(lat_rad, height_m).at
+}
+
+#[cold]
+#[inline(never)]
+fn earth_lin_cold(lat_rad: f64, height_m: f64) -> EarthLin {
+    EarthLin::new(lat_rad, height_m)
+}
+
 /// (I − ½[ζ×]) u.
-#[inline]
+#[inline(always)]
 fn rotate_half_back(zeta: &Vector3<f64>, u: &Vector3<f64>) -> Vector3<f64> {
     u - 0.5 * zeta.cross(u)
 }
 
-/// Number of predictor–corrector passes for the mid-interval quantities.
-const PASSES: usize = 2;
+/// The forward step with the Earth terms at the start position given (`e0`)
+/// and those at the mid position from `lin` (a first-order update from an
+/// anchor near the start).
+///
+/// Predictor: velocity with the start terms and the start velocity, then
+/// position with the mid velocity; corrector: velocity and position with
+/// the terms at the predicted mid position and the predicted mid velocity.
+#[inline(always)]
+fn forward_with(
+    s: &NavState,
+    prev: Option<&ImuIncrement>,
+    cur: &ImuIncrement,
+    e0: &EarthAt,
+    lin: &EarthLin,
+) -> NavState {
+    let (phi, dv_b) = compensate(prev, cur);
+    let dt = cur.dt_s;
+    let v0 = s.vel_enu_m_s;
+    // C_b^n(k−1) Δv^b, the same in both passes.
+    let u = s.att * dv_b;
+    // Predictor.
+    let (z, accel) = e0.rates(&v0, dt);
+    let vel = v0 + rotate_half_back(&z, &u) + accel * dt;
+    let r = e0.pos_increment(&(0.5 * (v0 + vel)), dt);
+    // Corrector at the predicted mid position.
+    let e = lin.near(
+        0.5 * (s.pos.lat_rad + (s.pos.lat_rad + r.x)),
+        0.5 * (s.pos.height_m + (s.pos.height_m + r.z)),
+    );
+    let (z, accel) = e.rates(&(0.5 * (v0 + vel)), dt);
+    let vel = v0 + rotate_half_back(&z, &u) + accel * dt;
+    let mid_vel = 0.5 * (v0 + vel);
+    let zeta = e.zeta(&mid_vel, dt);
+    let r = e.pos_increment(&mid_vel, dt);
+    NavState {
+        t_ns: cur.t_ns,
+        pos: Geodetic {
+            lat_rad: s.pos.lat_rad + r.x,
+            lon_rad: s.pos.lon_rad + r.y,
+            height_m: s.pos.height_m + r.z,
+        },
+        vel_enu_m_s: vel,
+        // In this order, which `step_backward` undoes in the mirrored one.
+        att: renormalize(rot(-zeta) * s.att * rot(phi)),
+    }
+}
 
 /// Forward step: state at t_{k−1} and sample k (with sample k−1 for the
 /// coning/sculling terms) → state at t_k.
 ///
-/// Each pass evaluates the Earth terms once at the mid position of the
-/// pass (the start position in the predictor), and the velocity-dependent
-/// rates twice (before and after the velocity update); sin/cos of the mid
-/// latitude come from those of the start latitude by a series exact to
-/// rounding, so one `sin_cos` per step.
+/// The Earth terms are evaluated once, at the start position (one sin/cos,
+/// one sqrt, three divisions), with their derivatives in latitude and
+/// height; the corrector's terms at the mid position come from them by a
+/// first-order update exact to rounding (see `EarthLin`).
 pub fn step_forward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> NavState {
-    let (phi, dv_b) = compensate(prev, cur);
-    let dt = cur.dt_s;
-    let (sin0, cos0) = s.pos.lat_rad.sin_cos();
-    // C_b^n(k−1) Δv^b, the same in every pass.
-    let u = s.att * dv_b;
-    let mut pos = s.pos;
-    let mut vel = s.vel_enu_m_s;
-    let mut zeta = Vector3::zeros();
-    // Predictor: mid quantities from the start state; corrector: from the prediction.
-    for pass in 0..PASSES {
-        let e = if pass == 0 {
-            EarthAt::new(s.pos, sin0, cos0)
-        } else {
-            EarthAt::mid(&s.pos, sin0, cos0, &pos)
-        };
-        let mid_vel = 0.5 * (s.vel_enu_m_s + vel);
-        let (z, accel) = e.rates(&mid_vel, dt);
-        vel = s.vel_enu_m_s + rotate_half_back(&z, &u) + accel * dt;
-        let mid_vel = 0.5 * (s.vel_enu_m_s + vel);
-        let (z, _) = e.rates(&mid_vel, dt);
-        let r = e.pos_increment(&mid_vel, dt);
-        pos = Geodetic {
-            lat_rad: s.pos.lat_rad + r.x,
-            lon_rad: s.pos.lon_rad + r.y,
-            height_m: s.pos.height_m + r.z,
-        };
-        zeta = z;
-    }
-    let att = rot(-zeta) * s.att * rot(phi);
-    NavState {
-        t_ns: cur.t_ns,
-        pos,
-        vel_enu_m_s: vel,
-        att: renormalize(att),
-    }
+    let lin = EarthLin::new(s.pos.lat_rad, s.pos.height_m);
+    forward_with(s, prev, cur, &lin.at, &lin)
 }
 
 /// Backward step: state at t_k and sample k (with sample k−1, as the forward
 /// step used it) → state at t_{k−1}. The inverse of `step_forward`, with the
-/// same Earth-term formulas.
+/// same Earth-term formulas and the same first-order update for the terms
+/// at the mid position (here from the end position).
 pub fn step_backward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> NavState {
     let (phi, dv_b) = compensate(prev, cur);
     let dt = cur.dt_s;
     let t_prev = cur.t_ns.saturating_sub((dt * 1e9).round() as u64);
-    let (sin1, cos1) = s.pos.lat_rad.sin_cos();
+    let lin = EarthLin::new(s.pos.lat_rad, s.pos.height_m);
     // C_b^n(k) with the body rotation undone, the same in every iteration.
     let att_b = s.att * rot(-phi);
     // Fixed-point iteration on the start state (pos0, vel0, att0) so that the
@@ -253,9 +399,12 @@ pub fn step_backward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncreme
     let mut start = NavState { t_ns: t_prev, ..*s };
     for it in 0..PASSES + 1 {
         let e = if it == 0 {
-            EarthAt::new(s.pos, sin1, cos1)
+            lin.at
         } else {
-            EarthAt::mid(&s.pos, sin1, cos1, &start.pos)
+            lin.near(
+                0.5 * (s.pos.lat_rad + start.pos.lat_rad),
+                0.5 * (s.pos.height_m + start.pos.height_m),
+            )
         };
         let mid_vel = 0.5 * (start.vel_enu_m_s + s.vel_enu_m_s);
         let (zeta, accel) = e.rates(&mid_vel, dt);
@@ -277,29 +426,128 @@ pub fn step_backward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncreme
     start
 }
 
+/// Number of predictor–corrector passes of the forward step (the backward
+/// step iterates once more).
+const PASSES: usize = 2;
+
+/// sin and cos of `base + d` from those of `base`, for |d| < 1e-4 rad
+/// (640 m): the angle-addition formulas with the series of sin d and cos d,
+/// whose first omitted terms (d⁵/120, d⁶/720) are below 1e-22, so exact to
+/// rounding without a call to `sin_cos`.
+#[inline(always)]
+fn sin_cos_add(sin: f64, cos: f64, d: f64) -> (f64, f64) {
+    let d2 = d * d;
+    let sd = d - d * d2 * (1.0 / 6.0);
+    // 1 − cos d.
+    let omc = d2 * (0.5 - d2 * (1.0 / 24.0));
+    (sin - (sin * omc - cos * sd), cos - (cos * omc + sin * sd))
+}
+
+/// Largest distance of the latitude from the one of the exact sin/cos
+/// before `Strapdown` re-evaluates them.
+const SIN_COS_ADD_MAX_RAD: f64 = 1e-4;
+
 /// Runs the mechanization over a stream of samples, remembering the previous
 /// one for the coning and sculling terms.
+///
+/// It keeps the Earth terms and their derivatives at an anchor position,
+/// evaluated in the previous step at this step's predicted mid position,
+/// and takes this step's terms (start and mid) from them by the first-order
+/// update (`EarthLin`): the sqrt and divisions of the next step's anchor run
+/// alongside this step instead of before it, and its sin/cos come by angle
+/// addition from an exact `sin_cos` at most 1e-4 rad (640 m) away. The
+/// result equals `step_forward` to rounding (~1e-16 relative in the Earth
+/// terms), and `step_backward` inverts both.
 #[derive(Clone, Debug)]
 pub struct Strapdown {
     pub state: NavState,
     prev: Option<ImuIncrement>,
     /// Path length integrated from |v| (trapezoid), m.
     pub distance_m: f64,
+    /// Anchor of this step's Earth terms (latitude NaN: none).
+    earth: EarthLin,
+    /// Latitude and height at the start of the previous step.
+    last_lat_h: (f64, f64),
+    /// A latitude with its exact sin and cos (NaN: none).
+    sin_cos_base: (f64, f64, f64),
 }
 
 impl Strapdown {
     pub fn new(state: NavState) -> Self {
+        let mut earth = EarthLin::new(state.pos.lat_rad, state.pos.height_m);
+        earth.lat_rad = f64::NAN;
         Self {
             state,
             prev: None,
             distance_m: 0.0,
+            earth,
+            last_lat_h: (state.pos.lat_rad, state.pos.height_m),
+            sin_cos_base: (f64::NAN, f64::NAN, f64::NAN),
         }
     }
 
+    /// The anchor at (`lat_rad`, `height_m`) with a new exact sin/cos base.
+    #[cold]
+    #[inline(never)]
+    fn rebase(&mut self, lat_rad: f64, height_m: f64) -> EarthLin {
+        let (sin, cos) = lat_rad.sin_cos();
+        self.sin_cos_base = (lat_rad, sin, cos);
+        EarthLin::from_sin_cos(lat_rad, height_m, sin, cos)
+    }
+
     /// Integrates one sample forward in time.
+    #[inline]
     pub fn forward(&mut self, cur: &ImuIncrement) {
-        let v0 = self.state.vel_enu_m_s.norm();
-        self.state = step_forward(&self.state, self.prev.as_ref(), cur);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX, checked just above.
+            unsafe { self.forward_avx(cur) };
+            return;
+        }
+        self.forward_impl(cur);
+    }
+
+    /// `forward_impl` compiled with the AVX (VEX) encodings: three-operand
+    /// instructions, so none of the register copies of the two-operand SSE2
+    /// forms. The same IEEE operations in the same order, so the same
+    /// results to the bit (no fused multiply–add: Rust does not contract).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn forward_avx(&mut self, cur: &ImuIncrement) {
+        self.forward_impl(cur);
+    }
+
+    #[inline(always)]
+    fn forward_impl(&mut self, cur: &ImuIncrement) {
+        let s = self.state;
+        let (lat, h) = (s.pos.lat_rad, s.pos.height_m);
+        let v0 = s.vel_enu_m_s.norm();
+        // The next step's anchor at its predicted mid position (this step's
+        // start plus 1.5 times the previous step's change), computed here,
+        // off this step's critical path.
+        let lat_n = lat + 1.5 * (lat - self.last_lat_h.0);
+        let h_n = h + 1.5 * (h - self.last_lat_h.1);
+        let (lat_b, sin_b, cos_b) = self.sin_cos_base;
+        let d = lat_n - lat_b;
+        let next = if d.abs() < SIN_COS_ADD_MAX_RAD {
+            let (sin, cos) = sin_cos_add(sin_b, cos_b, d);
+            EarthLin::from_sin_cos(lat_n, h_n, sin, cos)
+        } else {
+            self.rebase(lat_n, h_n)
+        };
+        // This step's terms from the anchor (the start ~½ interval away, the
+        // mid position within rounding), or evaluated here if out of range.
+        let fallback;
+        let (e0, lin) = match self.earth.eval(lat, h) {
+            Some(e) => (e, &self.earth),
+            None => {
+                fallback = earth_lin_cold(lat, h);
+                (fallback.at, &fallback)
+            }
+        };
+        self.state = forward_with(&s, self.prev.as_ref(), cur, &e0, lin);
+        self.earth = next;
+        self.last_lat_h = (lat, h);
         self.distance_m += 0.5 * (v0 + self.state.vel_enu_m_s.norm()) * cur.dt_s;
         self.prev = Some(*cur);
     }
@@ -405,6 +653,118 @@ mod tests {
         assert!((s.vel_enu_m_s - start.vel_enu_m_s).norm() < 1e-9);
         assert!(attitude_difference_rad(&start.att, &s.att) < 1e-10);
         assert_eq!(s.t_ns, 0);
+    }
+
+    fn earth_fields(e: &EarthAt) -> [f64; 8] {
+        [
+            e.w_n,
+            e.w_u,
+            e.g_n,
+            e.g_u,
+            e.inv_rm,
+            e.inv_rn,
+            e.tan_inv_rn,
+            e.inv_rn_cos,
+        ]
+    }
+
+    #[test]
+    fn first_order_earth_terms_match_direct_evaluation_to_rounding() {
+        // Also checks the direct terms against `crate::earth`.
+        for &(lat_deg, h) in &[(0.0, 0.0), (52.0, 100.0), (-33.0, -400.0), (70.0, 2500.0)] {
+            let lat = f64::to_radians(lat_deg);
+            let a = EarthLin::new(lat, h);
+            let g = gravity_enu_m_s2(lat, h);
+            let w = earth_rate_enu_rad_s(lat);
+            assert!((a.at.g_u - g.z).abs() < 1e-14 && (a.at.g_n - g.y).abs() < 1e-14);
+            assert!((a.at.w_n - w.y).abs() < 1e-19 && (a.at.w_u - w.z).abs() < 1e-19);
+            // One to two IMU intervals (a few mm), and the update's range
+            // (1e-7 rad / (1 + |tan φ|), 0.5 m). The bound: a few ulp of
+            // rounding in the direct evaluation plus the neglected second
+            // order, Δφ²(1 + 2 tan²φ)/2 + (Δh/R)².
+            let t = a.tan1 - 1.0;
+            for &(dl, dh) in &[
+                (3e-9 / a.tan1, 0.004),
+                (-2e-9 / a.tan1, -0.015),
+                (0.0, 0.03),
+                (-0.99e-7 / a.tan1, -0.49),
+                (0.99e-7 / a.tan1, 0.0),
+            ] {
+                let tol = 1e-15 + dl * dl * (1.0 + 2.0 * t * t) + 2.0 * (dh / 6.3e6) * (dh / 6.3e6);
+                let lin = earth_fields(&a.eval(lat + dl, h + dh).unwrap());
+                let direct = earth_fields(&EarthLin::new(lat + dl, h + dh).at);
+                for (i, (x, y)) in lin.iter().zip(direct.iter()).enumerate() {
+                    // Relative to the size of the term (g_n and tan φ/(N + h)
+                    // vanish at h = 0 and at the equator).
+                    let f = earth_fields(&a.at);
+                    let scale = [f[0].hypot(f[1]), f[0].hypot(f[1]), -f[3], -f[3]][..]
+                        .get(i)
+                        .copied()
+                        .unwrap_or(f[5])
+                        .max(f[i].abs());
+                    assert!(
+                        (x - y).abs() <= tol * scale,
+                        "field {i} at {lat_deg} deg, step {dl:e} rad {dh} m: {x} vs {y} ({:e} relative)",
+                        (x - y).abs() / scale
+                    );
+                }
+            }
+            assert!(a.eval(lat + 1.01e-7 / a.tan1, h).is_none() && a.eval(lat, h + 0.51).is_none());
+        }
+    }
+
+    #[test]
+    fn strapdown_equals_step_forward_to_rounding() {
+        // `Strapdown::forward` takes its Earth terms from those of the
+        // previous step; `step_forward` evaluates them at the start.
+        let start = NavState {
+            t_ns: 0,
+            pos: Geodetic::from_deg(52.0, 48.0, 100.0),
+            vel_enu_m_s: Vector3::new(1.0, 2.8, 0.3),
+            att: quat_from_euler(&Euler {
+                heading_rad: 0.35,
+                pitch_rad: 0.1,
+                roll_rad: -0.02,
+            }),
+        };
+        let samples: Vec<ImuIncrement> = (1..=20_000u64)
+            .map(|k| {
+                let t = k as f64 * 0.005;
+                ImuIncrement {
+                    t_ns: k * 5_000_000,
+                    dt_s: 0.005,
+                    dtheta_rad: Vector3::new(0.01 * (0.9 * t).sin(), 0.02, 0.05) * 0.005,
+                    dv_m_s: Vector3::new(0.05 * (0.2 * t).sin(), 0.03, 9.81) * 0.005,
+                }
+            })
+            .collect();
+        let mut sd = Strapdown::new(start);
+        let mut s = start;
+        let mut max_dp = 0.0f64;
+        for k in 0..samples.len() {
+            sd.forward(&samples[k]);
+            s = step_forward(&s, k.checked_sub(1).map(|j| &samples[j]), &samples[k]);
+            let (h, v) = position_difference_m(&s.pos, &sd.state.pos);
+            max_dp = max_dp.max(h).max(v);
+        }
+        assert!(max_dp < 1e-8, "{max_dp} m");
+        assert!((s.vel_enu_m_s - sd.state.vel_enu_m_s).norm() < 1e-11);
+        assert!(attitude_difference_rad(&s.att, &sd.state.att) < 1e-13);
+        // The portable code path gives the same bits as the dispatched one.
+        let mut plain = Strapdown::new(start);
+        let mut fast = Strapdown::new(start);
+        for smp in &samples[..2000] {
+            plain.forward_impl(smp);
+            fast.forward(smp);
+        }
+        assert_eq!(plain.state, fast.state);
+        assert_eq!(plain.distance_m, fast.distance_m);
+        // An external change of the state (a filter correction) is picked up.
+        sd.state.pos.lat_rad += 1e-5;
+        s = sd.state;
+        sd.forward(&samples[0]);
+        s = step_forward(&s, Some(&samples[samples.len() - 1]), &samples[0]);
+        assert_eq!(s, sd.state);
     }
 
     #[test]
