@@ -228,9 +228,12 @@ impl EarthLin {
         let gamma = GAMMA_E_M_S2 * (1.0 + SOMIGLIANA_K * s2) * r;
         let hc = 1.0 + F + M_GRAV - 2.0 * F * s2;
         let hf = 1.0 - 2.0 / A_M * hc * h + h * h * (3.0 / (A_M * A_M));
-        let inv_rn = 1.0 / rn;
-        let inv_rn_cos = 1.0 / (rn * cos);
-        let inv_rm = 1.0 / rm;
+        // The three reciprocals from one division.
+        let rm_cos = rm * cos;
+        let inv = 1.0 / (rn * rm_cos);
+        let inv_rn = inv * rm_cos;
+        let inv_rn_cos = inv * rm;
+        let inv_rm = inv * (rn * cos);
         let at = EarthAt {
             w_n: OMEGA_IE_RAD_S * cos,
             w_u: OMEGA_IE_RAD_S * sin,
@@ -452,8 +455,8 @@ const SIN_COS_ADD_MAX_RAD: f64 = 1e-4;
 ///
 /// It keeps the Earth terms and their derivatives at an anchor position,
 /// evaluated in the previous step at this step's predicted mid position,
-/// and takes this step's terms (start and mid) from them by the first-order
-/// update (`EarthLin`): the sqrt and divisions of the next step's anchor run
+/// uses them as they are in the predictor and takes the corrector's terms
+/// from them by the first-order update (`EarthLin`): the sqrt and divisions of the next step's anchor run
 /// alongside this step instead of before it, and its sin/cos come by angle
 /// addition from an exact `sin_cos` at most 1e-4 rad (640 m) away. The
 /// result equals `step_forward` to rounding (~1e-16 relative in the Earth
@@ -470,6 +473,8 @@ pub struct Strapdown {
     last_lat_h: (f64, f64),
     /// A latitude with its exact sin and cos (NaN: none).
     sin_cos_base: (f64, f64, f64),
+    /// A velocity and its norm.
+    speed: (Vector3<f64>, f64),
 }
 
 impl Strapdown {
@@ -483,6 +488,7 @@ impl Strapdown {
             earth,
             last_lat_h: (state.pos.lat_rad, state.pos.height_m),
             sin_cos_base: (f64::NAN, f64::NAN, f64::NAN),
+            speed: (state.vel_enu_m_s, state.vel_enu_m_s.norm()),
         }
     }
 
@@ -521,7 +527,13 @@ impl Strapdown {
     fn forward_impl(&mut self, cur: &ImuIncrement) {
         let s = self.state;
         let (lat, h) = (s.pos.lat_rad, s.pos.height_m);
-        let v0 = s.vel_enu_m_s.norm();
+        // |v| at the start: the one computed at the end of the previous step
+        // unless the state was changed since.
+        let v0 = if s.vel_enu_m_s == self.speed.0 {
+            self.speed.1
+        } else {
+            s.vel_enu_m_s.norm()
+        };
         // The next step's anchor at its predicted mid position (this step's
         // start plus 1.5 times the previous step's change), computed here,
         // off this step's critical path.
@@ -537,18 +549,22 @@ impl Strapdown {
         };
         // This step's terms from the anchor (the start ~½ interval away, the
         // mid position within rounding), or evaluated here if out of range.
+        // The predictor takes the anchor's terms as they are: they differ from
+        // those at the start by ~1e-9 relative (½ interval), which moves the
+        // predicted velocity by ~1e-10 m/s and the corrected step by ~1e-17.
         let fallback;
-        let (e0, lin) = match self.earth.eval(lat, h) {
-            Some(e) => (e, &self.earth),
-            None => {
-                fallback = earth_lin_cold(lat, h);
-                (fallback.at, &fallback)
-            }
+        let (e0, lin) = if self.earth.eval(lat, h).is_some() {
+            (self.earth.at, &self.earth)
+        } else {
+            fallback = earth_lin_cold(lat, h);
+            (fallback.at, &fallback)
         };
         self.state = forward_with(&s, self.prev.as_ref(), cur, &e0, lin);
         self.earth = next;
         self.last_lat_h = (lat, h);
-        self.distance_m += 0.5 * (v0 + self.state.vel_enu_m_s.norm()) * cur.dt_s;
+        let v1 = self.state.vel_enu_m_s.norm();
+        self.speed = (self.state.vel_enu_m_s, v1);
+        self.distance_m += 0.5 * (v0 + v1) * cur.dt_s;
         self.prev = Some(*cur);
     }
 }
