@@ -266,8 +266,13 @@ fn main() -> anyhow::Result<()> {
         (vec![], vec![], vec![], vec![], vec![], vec![]);
     for (i, (t, f, b, s)) in merged.iter().enumerate() {
         let tr = nav(tmap[t]);
-        let near = std::env::var("NEAR").ok().and_then(|v| v.parse::<f64>().ok());
-        let show = match near { Some(c) => (tmap[t].distance_m - c).abs() < 15.0 && i % 3 == 0, None => i % 300 == 0 };
+        let near = std::env::var("NEAR")
+            .ok()
+            .and_then(|v| v.parse::<f64>().ok());
+        let show = match near {
+            Some(c) => (tmap[t].distance_m - c).abs() < 15.0 && i % 3 == 0,
+            None => i % 300 == 0,
+        };
         if std::env::var("PRINT").is_ok() && show {
             let df = enu_from(&tr.pos, &f.pos);
             let db = enu_from(&tr.pos, &b.pos);

@@ -10,7 +10,9 @@ use pignav::markers::{MarkerKind, Survey};
 use pignav::msg::{MarkerResidual, NavState};
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/demo").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/demo")
+        .join(name)
 }
 
 fn process(survey: &Path, out: &Path, extra: &[&str]) {
@@ -57,10 +59,21 @@ fn smoothed_output_is_accurate_complete_and_deterministic() {
     process(&survey, &out, &["--diagnostics"]);
     let s = read_summary(&out).unwrap();
     let n = |t: &str| s.message_count_by_topic.get(t).copied().unwrap_or(0);
-    for t in ["/nav/smoothed", "/nav/fix", "/nav/pose", "/nav/forward", "/nav/backward", "/nav/route", "/nav/events"] {
+    for t in [
+        "/nav/smoothed",
+        "/nav/fix",
+        "/nav/pose",
+        "/nav/forward",
+        "/nav/backward",
+        "/nav/route",
+        "/nav/events",
+    ] {
         assert!(n(t) > 0, "{t} missing");
     }
-    assert_eq!(n("/nav/markers") as usize, Survey::read_path(&survey).unwrap().markers.len());
+    assert_eq!(
+        n("/nav/markers") as usize,
+        Survey::read_path(&survey).unwrap().markers.len()
+    );
     let first: NavState = IndexedMessages::open(&out, &["/nav/smoothed"], None, Order::Forward)
         .unwrap()
         .next()
@@ -68,7 +81,9 @@ fn smoothed_output_is_accurate_complete_and_deterministic() {
         .unwrap()
         .decode()
         .unwrap();
-    let sig = first.position_sigma_enu.expect("the smoothed solution carries its sigmas");
+    let sig = first
+        .position_sigma_enu
+        .expect("the smoothed solution carries its sigmas");
     assert!(sig.x > 0.0 && sig.z > 0.0);
     let e = evaluate(&out, &survey);
     // Free inertial drifts hundreds of metres on this fixture (README); aided and
@@ -94,14 +109,29 @@ fn the_smoother_beats_the_forward_filter_alone() {
     process(&survey, &out, &["--diagnostics"]);
     let s = evaluate(&out, &survey);
     let truth = fixture("truth.mcap");
-    let f = ok(&["evaluate", out.to_str().unwrap(), "--truth", truth.to_str().unwrap(), "--topic", "/nav/forward", "--json"]);
+    let f = ok(&[
+        "evaluate",
+        out.to_str().unwrap(),
+        "--truth",
+        truth.to_str().unwrap(),
+        "--topic",
+        "/nav/forward",
+        "--json",
+    ]);
     let f: serde_json::Value = serde_json::from_slice(&f.stdout).unwrap();
-    let (fh, sh) = (f["horizontal_m"]["p95"].as_f64().unwrap(), s["horizontal_m"]["p95"].as_f64().unwrap());
+    let (fh, sh) = (
+        f["horizontal_m"]["p95"].as_f64().unwrap(),
+        s["horizontal_m"]["p95"].as_f64().unwrap(),
+    );
     assert!(sh < fh, "smoothed H95 {sh} m vs forward {fh} m");
 }
 
 /// Rewrites the fixture survey with `edit` applied to the marker `id`.
-fn edited_survey(dir: &Path, id: &str, edit: impl Fn(&mut pignav::markers::SurveyMarker)) -> PathBuf {
+fn edited_survey(
+    dir: &Path,
+    id: &str,
+    edit: impl Fn(&mut pignav::markers::SurveyMarker),
+) -> PathBuf {
     let mut s = Survey::read_path(&fixture("markers.csv")).unwrap();
     edit(s.markers.iter_mut().find(|m| m.id == id).unwrap());
     let p = dir.join(format!("survey-{id}.csv"));
@@ -127,9 +157,17 @@ fn a_blunder_marker_is_rejected_and_does_not_corrupt_the_solution() {
     assert!(e["horizontal_m"]["p95"].as_f64().unwrap() < 3.0, "{e}");
     let events: Vec<String> = IndexedMessages::open(&out, &["/nav/events"], None, Order::Forward)
         .unwrap()
-        .map(|m| m.unwrap().decode::<foxglove::messages::Log>().unwrap().message)
+        .map(|m| {
+            m.unwrap()
+                .decode::<foxglove::messages::Log>()
+                .unwrap()
+                .message
+        })
         .collect();
-    assert!(events.iter().any(|e| e.contains("marker M002 rejected")), "{events:?}");
+    assert!(
+        events.iter().any(|e| e.contains("marker M002 rejected")),
+        "{events:?}"
+    );
 }
 
 #[test]
