@@ -5,6 +5,15 @@
 //! The forward filter starts from the truth at departure with alignment-sized
 //! uncertainty; the backward one from the forward final state with a large
 //! covariance. Prints errors against truth for forward, backward and merged.
+//!
+//! Debugging knobs (environment): `TRUTHEND` starts the backward filter from
+//! the true end state; `SMALLPB` gives it the forward's initial covariance;
+//! `NOMARKERS`, `NOODO` (no odometer at all), `NOZUPT`, `NOALONG` (odometer
+//! speed row ignored), `NONHC` (lateral/vertical rows ignored) switch
+//! measurements off; `PRINT` prints errors every 30 s (`NEAR=<chainage m>`:
+//! every 0.3 s within 15 m of it); `VERBOSE` prints every marker update.
+//! With these the backward filter's drift at stalls (issue 10 note) shows on
+//! perfect data: `NOMARKERS=1 TRUTHEND=1 PRINT=1`.
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 use pignav::earth::{Geodetic, enu_from, geodetic_at_enu};
 use pignav::filter::ekf::{Direction, Ekf, FilterConfig};
@@ -83,6 +92,9 @@ fn pass(
                 }
             }
             "/odometer" => {
+                if std::env::var("NOODO").is_ok() {
+                    continue;
+                }
                 let s: msg::OdometerSample = m.decode()?;
                 let Some(w) = &window else {
                     window = Some(s.ticks);
@@ -228,7 +240,11 @@ fn main() -> anyhow::Result<()> {
     } else {
         fwd.state
     };
-    let mut bwd = Ekf::new(start_b, &pb, Direction::Backward, FilterConfig::default()).unwrap();
+    let mut cfg_b = FilterConfig::default();
+    if std::env::var("NONHC").is_ok() {
+        cfg_b.nhc_sigma_m_s = 100.0;
+    }
+    let mut bwd = Ekf::new(start_b, &pb, Direction::Backward, cfg_b).unwrap();
     bwd.gyro_bias_rad_s = fwd.gyro_bias_rad_s + fwd.gyro_gm_rad_s;
     bwd.accel_bias_m_s2 = fwd.accel_bias_m_s2 + fwd.accel_gm_m_s2;
     bwd.odo_scale = fwd.odo_scale;

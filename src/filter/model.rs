@@ -360,6 +360,98 @@ mod tests {
     }
 
     #[test]
+    fn linear_model_predicts_the_nonlinear_error_growth_backward_in_time() {
+        // The same check in reverse time: nominal increments are generated
+        // forward, then a nominal and a perturbed state integrate them backward
+        // from the end (step_backward) and est − true is compared with the
+        // product of Φ(−Δt) = I − F Δt + ½ (F Δt)².
+        use crate::ins::step_backward;
+        let class = SensorClass::default();
+        let pos0 = Geodetic::from_deg(52.0, 48.0, 100.0);
+        let att0 = quat_from_euler(&Euler {
+            heading_rad: 0.6,
+            pitch_rad: 0.03,
+            roll_rad: 0.4,
+        });
+        let v0 = att0 * Vector3::new(3.0, 0.0, 0.0);
+        let mut fwd = Strapdown::new(NavState {
+            t_ns: 0,
+            pos: pos0,
+            vel_enu_m_s: v0,
+            att: att0,
+        });
+        let mut incs = Vec::new();
+        for k in 1..=12_000u64 {
+            let s = fwd.state;
+            let inc = nominal_increment(k * 10_000_000, k, &s.dcm(), &s.pos, &s.vel_enu_m_s);
+            fwd.forward(&inc);
+            incs.push(inc);
+        }
+        let end = fwd.state;
+        let phi0 = Vector3::new(2e-4, -1e-4, 5e-4);
+        let mut dx0 = StateVec::zeros();
+        dx0.fixed_rows_mut::<3>(POS)
+            .copy_from(&Vector3::new(2.0, -1.0, 0.5));
+        dx0.fixed_rows_mut::<3>(VEL)
+            .copy_from(&Vector3::new(0.02, 0.01, -0.01));
+        dx0.fixed_rows_mut::<3>(ATT).copy_from(&phi0);
+        let bg = Vector3::new(1e-6, -2e-6, 1.5e-6);
+        let ba = Vector3::new(5e-4, -3e-4, 4e-4);
+        dx0.fixed_rows_mut::<3>(BG_CONST).copy_from(&bg);
+        dx0.fixed_rows_mut::<3>(BA_CONST).copy_from(&ba);
+        let mut truth = end;
+        let mut est = NavState {
+            pos: geodetic_at_enu(&end.pos, &Vector3::new(2.0, -1.0, 0.5)),
+            vel_enu_m_s: end.vel_enu_m_s + Vector3::new(0.02, 0.01, -0.01),
+            att: UnitQuaternion::from_matrix(
+                &((Matrix3::identity() - phi0.cross_matrix()) * end.dcm()),
+            ),
+            ..end
+        };
+        let mut phi_total = StateMat::identity();
+        for k in (0..incs.len()).rev() {
+            let inc = &incs[k];
+            let prev = k.checked_sub(1).map(|j| incs[j]);
+            let s = truth;
+            let c = s.dcm();
+            let lin = Linearization {
+                c_bn: c,
+                f_n_m_s2: c * inc.dv_m_s / inc.dt_s,
+                w_ie_n_rad_s: earth_rate_enu_rad_s(s.pos.lat_rad),
+                w_en_n_rad_s: transport_rate_enu_rad_s(&s.pos, &s.vel_enu_m_s),
+                gravity_m_s2: normal_gravity_m_s2(s.pos.lat_rad, s.pos.height_m),
+                radius_m: (meridian_radius_m(s.pos.lat_rad)
+                    * prime_vertical_radius_m(s.pos.lat_rad))
+                .sqrt()
+                    + s.pos.height_m,
+            };
+            phi_total = transition(&-dynamics(&lin, &class), inc.dt_s) * phi_total;
+            truth = step_backward(&truth, prev.as_ref(), inc);
+            let perturb = |i: &ImuIncrement| ImuIncrement {
+                dtheta_rad: i.dtheta_rad + bg * i.dt_s,
+                dv_m_s: i.dv_m_s + ba * i.dt_s,
+                ..*i
+            };
+            est = step_backward(&est, prev.map(|p| perturb(&p)).as_ref(), &perturb(inc));
+        }
+        let predicted = phi_total * dx0;
+        let d_pos = enu_from(&truth.pos, &est.pos);
+        let d_vel = est.vel_enu_m_s - truth.vel_enu_m_s;
+        let d_att = attitude_error(&est.dcm(), &truth.dcm());
+        let check = |name: &str, actual: Vector3<f64>, block: usize| {
+            let p: Vector3<f64> = predicted.fixed_rows::<3>(block).into();
+            let rel = (actual - p).norm() / p.norm();
+            assert!(
+                rel < 0.03,
+                "{name}: nonlinear {actual:?} vs linear {p:?} ({rel:.3})"
+            );
+        };
+        check("position", d_pos, POS);
+        check("velocity", d_vel, VEL);
+        check("attitude", d_att, ATT);
+    }
+
+    #[test]
     fn odometer_h_matches_the_measurement_perturbation() {
         // z(x + δx) − z(x) = H δx to first order, by finite differences of the
         // measurement function z = C_est^T v_est − (1 + k) ṡ (1, μ_z, −μ_y).

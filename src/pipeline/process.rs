@@ -593,6 +593,10 @@ struct Runner {
     ins_distance_m: f64,
     /// Body rotation (rad) accumulated since the last odometer window closed.
     turn_rad: f64,
+    /// Odometer samples and marker passes waiting for the state to reach their
+    /// time: within one timestamp the file order (and so the reverse order)
+    /// may put them before the IMU sample of that time.
+    deferred: VecDeque<Input>,
     outcomes: Vec<MarkerOutcome>,
     events: Vec<Event>,
 }
@@ -611,6 +615,52 @@ fn odometer_bend_sigma(ds_m: f64, turn_rad: f64, window_s: f64) -> f64 {
 }
 
 impl Runner {
+    fn input_time(i: &Input) -> u64 {
+        match i {
+            Input::Imu(s) => s.t_ns,
+            Input::Odometer { t_ns, .. } | Input::Pass { t_ns, .. } => *t_ns,
+        }
+    }
+
+    /// Whether the state has reached time `t` in this pass's direction.
+    fn reached(&self, t: u64) -> bool {
+        match self.ekf.direction {
+            Direction::Forward => self.ekf.state.t_ns >= t,
+            Direction::Backward => self.ekf.state.t_ns <= t,
+        }
+    }
+
+    /// Feeds one input in this pass's order of time.
+    fn input(&mut self, input: Input) -> Result<bool> {
+        match input {
+            Input::Imu(s) => {
+                let stepped = self.imu(s)?;
+                self.flush_due(false)?;
+                Ok(stepped)
+            }
+            other => {
+                self.deferred.push_back(other);
+                self.flush_due(false)?;
+                Ok(false)
+            }
+        }
+    }
+
+    /// Applies the deferred measurements whose time the state has reached (all with `all`).
+    fn flush_due(&mut self, all: bool) -> Result<()> {
+        while let Some(front) = self.deferred.front() {
+            if !all && !self.reached(Self::input_time(front)) {
+                break;
+            }
+            match self.deferred.pop_front() {
+                Some(Input::Odometer { t_ns, ticks }) => self.odometer(t_ns, &ticks)?,
+                Some(Input::Pass { t_ns, id }) => self.pass(t_ns, &id)?,
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
     /// Integrates one IMU sample; returns true when the state time advanced.
     fn imu(&mut self, cur: ImuIncrement) -> Result<bool> {
         let v0 = self.ekf.state.vel_enu_m_s.norm();
@@ -777,6 +827,7 @@ impl ForwardStage {
             pass_time_sigma_s: self.pass_time_sigma_s,
             ins_distance_m: 0.0,
             turn_rad: 0.0,
+            deferred: VecDeque::new(),
             outcomes: vec![],
             events: vec![],
         });
@@ -805,21 +856,17 @@ impl Stage for ForwardStage {
                         if let Some(d) = trap.odometer(t_ns, &ticks)? {
                             self.depart(d, &mut outs)?;
                             if let FwdPhase::Run(r) = &mut self.phase {
-                                r.odometer(t_ns, &ticks)?;
+                                r.input(Input::Odometer { t_ns, ticks })?;
                             }
                         }
                     }
                     Input::Pass { .. } => {}
                 },
-                FwdPhase::Run(r) => match input {
-                    Input::Imu(s) => {
-                        if r.imu(s)? {
-                            self.emit_if_due(&mut outs);
-                        }
+                FwdPhase::Run(r) => {
+                    if r.input(input)? {
+                        self.emit_if_due(&mut outs);
                     }
-                    Input::Odometer { t_ns, ticks } => r.odometer(t_ns, &ticks)?,
-                    Input::Pass { t_ns, id } => r.pass(t_ns, &id)?,
-                },
+                }
                 FwdPhase::Finished => {}
             }
         }
@@ -840,6 +887,7 @@ impl Stage for ForwardStage {
                 bail!("topic /odometer never changes: the tool never left the launch trap")
             }
             FwdPhase::Run(mut r) => {
+                r.flush_due(true)?;
                 let t = r.ekf.state.t_ns;
                 r.odo.finish(t, &mut r.events);
                 out.emit(vec![PassOut::Done { runner: r }])?;
@@ -929,6 +977,7 @@ impl Stage for BackwardStage {
 
     fn finish(&mut self, out: &mut Emitter<Vec<PassOut>>) -> Result<()> {
         let mut runner = self.runner.take().context("backward pass finished twice")?;
+        runner.flush_due(true)?;
         let t = runner.ekf.state.t_ns;
         runner.odo.finish(t, &mut runner.events);
         out.emit(vec![PassOut::Done { runner }])?;
@@ -1188,6 +1237,7 @@ pub fn process(
             pass_time_sigma_s: opts.pass_time_sigma_s,
             ins_distance_m: 0.0,
             turn_rad: 0.0,
+            deferred: VecDeque::new(),
             outcomes: vec![],
             events: vec![],
         });
