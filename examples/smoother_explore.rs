@@ -14,8 +14,8 @@
 //! every 0.3 s within 15 m of it); `VERBOSE` prints every marker update.
 //! With these the backward filter's drift at stalls (issue 10 note) shows on
 //! perfect data: `NOMARKERS=1 TRUTHEND=1 PRINT=1`.
-use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
-use pignav::earth::{Geodetic, enu_from, geodetic_at_enu};
+use nalgebra::{SMatrix, UnitQuaternion, Vector3};
+use pignav::earth::{Geodetic, enu_from};
 use pignav::filter::ekf::{Direction, Ekf, FilterConfig};
 use pignav::filter::model::{SensorClass, initial_variances};
 use pignav::ins::{ImuIncrement, NavState};
@@ -256,23 +256,8 @@ fn main() -> anyhow::Result<()> {
         };
         let b = e.state;
         let pbk = e.nav_covariance();
-        let mut d = SVector::<f64, 9>::zeros();
-        d.fixed_rows_mut::<3>(0)
-            .copy_from(&enu_from(&f.pos, &b.pos));
-        d.fixed_rows_mut::<3>(3)
-            .copy_from(&(b.vel_enu_m_s - f.vel_enu_m_s));
-        // φ_b − φ_f = −log(C_b C_fᵀ) in the phi-angle convention of the model.
-        d.fixed_rows_mut::<3>(6)
-            .copy_from(&-(b.att * f.att.inverse()).scaled_axis());
-        let Some(inv) = (pf + pbk).try_inverse() else {
+        let Some((s, _)) = pignav::smooth::merge(f, pf, &b, &pbk) else {
             return;
-        };
-        let kd = pf * inv * d;
-        let s = NavState {
-            t_ns: f.t_ns,
-            pos: geodetic_at_enu(&f.pos, &Vector3::new(kd[0], kd[1], kd[2])),
-            vel_enu_m_s: f.vel_enu_m_s + Vector3::new(kd[3], kd[4], kd[5]),
-            att: UnitQuaternion::from_scaled_axis(-Vector3::new(kd[6], kd[7], kd[8])) * f.att,
         };
         merged.push((f.t_ns, *f, b, s));
     })?;

@@ -16,3 +16,4 @@ pub mod pipeline;
 pub mod progress;
 pub mod report;
 pub mod sim;
+pub mod smooth;

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use foxglove::messages::{GeoJson, LocationFix, Log, Pose, PoseInFrame, Timestamp};
-use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::{Emitter, Graph, Sink, Source, Stage};
 use crate::align::{QUIET_WINDOW_S, QuietWindow, baseline_heading_rad, basic_attitude};
@@ -370,7 +370,7 @@ impl NavPoint {
     }
 }
 
-type Cov9 = SMatrix<f64, 9, 9>;
+use crate::smooth::{Cov9, merge};
 
 /// Forward record: time bits, the point, and the upper triangle of the 9×9
 /// navigation-error covariance.
@@ -415,35 +415,6 @@ fn point_from(state: NavState, p: &Cov9, distance_m: f64) -> NavPoint {
         pos_sigma_m: Vector3::new(p[(0, 0)], p[(1, 1)], p[(2, 2)]).map(f64::sqrt),
         att_sigma_rad: attitude_sigmas(&p.fixed_view::<3, 3>(6, 6).into_owned(), &state.dcm()),
     }
-}
-
-/// Covariance-weighted merge of a forward and a backward solution (the
-/// two-filter smoother, Fraser & Potter 1969): K = P_f (P_f + P_b)⁻¹,
-/// x_s = x_f ⊕ K (x_b ⊖ x_f), P_s = P_f − K P_f. Attitude differences are
-/// rotation vectors in the model's phi-angle convention (no Euler angles, so
-/// pitch ±90° needs no special case).
-fn merge(f: &NavState, pf: &Cov9, b: &NavState, pb: &Cov9) -> Option<(NavState, Cov9)> {
-    let mut d = SVector::<f64, 9>::zeros();
-    d.fixed_rows_mut::<3>(0)
-        .copy_from(&enu_from(&f.pos, &b.pos));
-    d.fixed_rows_mut::<3>(3)
-        .copy_from(&(b.vel_enu_m_s - f.vel_enu_m_s));
-    // φ_b − φ_f = −log(C_b C_fᵀ) since C_est = (I − [φ×]) C_true.
-    d.fixed_rows_mut::<3>(6)
-        .copy_from(&-(b.att * f.att.inverse()).scaled_axis());
-    let k = pf * (pf + pb).try_inverse()?;
-    let kd = k * d;
-    let ps = pf - k * pf;
-    let ps = 0.5 * (ps + ps.transpose());
-    Some((
-        NavState {
-            t_ns: f.t_ns,
-            pos: geodetic_at_enu(&f.pos, &Vector3::new(kd[0], kd[1], kd[2])),
-            vel_enu_m_s: f.vel_enu_m_s + Vector3::new(kd[3], kd[4], kd[5]),
-            att: UnitQuaternion::from_scaled_axis(-Vector3::new(kd[6], kd[7], kd[8])) * f.att,
-        },
-        ps,
-    ))
 }
 
 // ---------------------------------------------------------------- odometer
