@@ -15,7 +15,7 @@ fn main() -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let mut g = Graph::new(8);
     let port = g.source("read", McapRecordSource::open(input)?);
-    let (messages, stats) = g.finish("write", port, McapCopySink::create(output)?)?;
+    let (messages, stats) = g.finish("write", port, McapCopySink::create(output, input)?)?;
     println!(
         "copied {messages} messages in {:.2} s",
         t0.elapsed().as_secs_f64()

@@ -41,7 +41,11 @@ fn an_mcap_passes_through_unchanged() {
         let mut g = Graph::new(capacity);
         let port = g.source("read", McapRecordSource::open(&input).unwrap());
         let (n, stats) = g
-            .finish("write", port, McapCopySink::create(&output).unwrap())
+            .finish(
+                "write",
+                port,
+                McapCopySink::create(&output, &input).unwrap(),
+            )
             .unwrap();
         assert!(n > 100_000);
         assert_eq!(stats.len(), 2);
@@ -63,7 +67,7 @@ fn a_failing_stage_stops_the_graph_with_its_message() {
             let mut g = Graph::new(4);
             let port = g.source("read", src);
             let err = g
-                .finish("write", port, McapCopySink::create(&output).unwrap())
+                .finish("write", port, McapCopySink::create(&output, &bad).unwrap())
                 .unwrap_err();
             let msg = format!("{err:#}");
             assert!(msg.contains("stage `read`"), "{msg}");

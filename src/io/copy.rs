@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{Context as _, anyhow};
+use anyhow::Context as _;
 
 use super::{ChannelId, McapReader, McapWriter, RawMessage, Record};
 
@@ -36,37 +36,66 @@ pub fn copy_all_with(
 ) -> anyhow::Result<CopyStats> {
     let mut reader = McapReader::open(input)?;
     let mut stats = CopyStats::default();
-    let inp = input.display();
+    let inp = input.display().to_string();
     while let Some(record) = reader.next_record()? {
+        if let Record::Message(m) = &record {
+            on_message(m).with_context(|| {
+                format!("{inp}: topic {} at t={} ns", m.channel.topic, m.log_time_ns)
+            })?;
+        }
+        stats.copy_record(out, record, &inp)?;
+    }
+    Ok(stats)
+}
+
+impl CopyStats {
+    /// Writes one record of `source` into `out` unchanged: schemas and
+    /// channels are registered (channel ids mapped through `channel_map`),
+    /// messages, metadata and attachments copied byte for byte.
+    pub fn copy_record(
+        &mut self,
+        out: &mut McapWriter,
+        record: Record,
+        source: &str,
+    ) -> anyhow::Result<()> {
         match record {
             Record::Schema(s) => {
                 out.add_raw_schema(&s)
-                    .with_context(|| format!("{inp}: copying schema {}", s.name))?;
-                stats.schemas += 1;
+                    .with_context(|| format!("{source}: copying schema {}", s.name))?;
+                self.schemas += 1;
             }
             Record::Channel(ch) => {
-                let id = out
-                    .add_raw_channel(&ch)
-                    .with_context(|| format!("{inp}: copying the channel of topic {}", ch.topic))?;
-                stats.channel_map.insert(ch.id, id);
-                stats.channels += 1;
+                let id = out.add_raw_channel(&ch).with_context(|| {
+                    format!("{source}: copying the channel of topic {}", ch.topic)
+                })?;
+                self.channel_map.insert(ch.id, id);
+                self.channels += 1;
             }
             Record::Message(m) => {
-                let ctx = || format!("{inp}: topic {} at t={} ns", m.channel.topic, m.log_time_ns);
-                on_message(&m).with_context(ctx)?;
-                let id = stats
-                    .channel_map
-                    .get(&m.channel.id)
-                    .copied()
-                    .ok_or_else(|| anyhow!("channel {} was not copied", m.channel.id))
-                    .with_context(ctx)?;
+                let ctx = || {
+                    format!(
+                        "{source}: topic {} at t={} ns",
+                        m.channel.topic, m.log_time_ns
+                    )
+                };
+                let id = match self.channel_map.get(&m.channel.id).copied() {
+                    Some(id) => id,
+                    None => {
+                        // A message whose channel record was not seen first (the
+                        // reader yields it with its channel): register it now.
+                        let id = out.add_raw_channel(&m.channel).with_context(ctx)?;
+                        self.channel_map.insert(m.channel.id, id);
+                        self.channels += 1;
+                        id
+                    }
+                };
                 out.write_raw(&id, &m).with_context(ctx)?;
-                stats.messages += 1;
+                self.messages += 1;
             }
             Record::Metadata { name, metadata } => {
                 out.write_metadata(&name, &metadata)
-                    .with_context(|| format!("{inp}: copying metadata {name:?}"))?;
-                stats.metadata += 1;
+                    .with_context(|| format!("{source}: copying metadata {name:?}"))?;
+                self.metadata += 1;
             }
             Record::Attachment {
                 log_time_ns,
@@ -76,10 +105,10 @@ pub fn copy_all_with(
                 data,
             } => {
                 out.write_attachment(log_time_ns, create_time_ns, &name, &media_type, &data)
-                    .with_context(|| format!("{inp}: copying attachment {name:?}"))?;
-                stats.attachments += 1;
+                    .with_context(|| format!("{source}: copying attachment {name:?}"))?;
+                self.attachments += 1;
             }
         }
+        Ok(())
     }
-    Ok(stats)
 }

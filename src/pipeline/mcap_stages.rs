@@ -2,13 +2,12 @@
 //! of an MCAP file in batches, and a sink that writes them (and whatever the
 //! navigation stages add) into a new MCAP file.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 use super::{Emitter, Sink, Source};
-use crate::io::{ChannelId, McapReader, McapWriter, Record};
+use crate::io::{CopyStats, McapReader, McapWriter, Record};
 
 /// Records per packet: large enough that channel overhead vanishes, small
 /// enough that a packet stays a few hundred kB.
@@ -46,61 +45,22 @@ impl Source for McapRecordSource {
     }
 }
 
-/// Writes every record it receives, unchanged, into a new file; channels are
-/// re-registered on first sight (input channel id -> output channel id).
+/// Writes every record it receives, unchanged, into a new file (the same
+/// per-record copy as `io::copy_all`).
 pub struct McapCopySink {
     writer: McapWriter,
-    channels: BTreeMap<u16, ChannelId>,
-    messages: u64,
+    stats: CopyStats,
+    source: String,
 }
 
 impl McapCopySink {
-    pub fn create(path: &Path) -> Result<Self> {
+    /// `source` names the input in error messages.
+    pub fn create(path: &Path, source: &Path) -> Result<Self> {
         Ok(Self {
             writer: McapWriter::create(path)?,
-            channels: BTreeMap::new(),
-            messages: 0,
+            stats: CopyStats::default(),
+            source: source.display().to_string(),
         })
-    }
-
-    fn write(&mut self, r: Record) -> Result<()> {
-        match r {
-            Record::Schema(_) => {}
-            Record::Channel(c) => {
-                if !self.channels.contains_key(&c.id) {
-                    let id = self.writer.add_raw_channel(&c)?;
-                    self.channels.insert(c.id, id);
-                }
-            }
-            Record::Message(m) => {
-                let id = match self.channels.get(&m.channel.id) {
-                    Some(id) => id,
-                    None => {
-                        let id = self.writer.add_raw_channel(&m.channel)?;
-                        self.channels.entry(m.channel.id).or_insert(id)
-                    }
-                };
-                self.writer.write_raw(id, &m).with_context(|| {
-                    format!("topic {} at t={} ns", m.channel.topic, m.log_time_ns)
-                })?;
-                self.messages += 1;
-            }
-            Record::Metadata { name, metadata } => self.writer.write_metadata(&name, &metadata)?,
-            Record::Attachment {
-                log_time_ns,
-                create_time_ns,
-                name,
-                media_type,
-                data,
-            } => self.writer.write_attachment(
-                log_time_ns,
-                create_time_ns,
-                &name,
-                &media_type,
-                &data,
-            )?,
-        }
-        Ok(())
     }
 }
 
@@ -109,11 +69,13 @@ impl Sink for McapCopySink {
     type Output = u64;
 
     fn consume(&mut self, batch: Vec<Record>) -> Result<()> {
-        batch.into_iter().try_for_each(|r| self.write(r))
+        batch
+            .into_iter()
+            .try_for_each(|r| self.stats.copy_record(&mut self.writer, r, &self.source))
     }
 
     fn finish(self) -> Result<u64> {
         self.writer.finish()?;
-        Ok(self.messages)
+        Ok(self.stats.messages)
     }
 }
