@@ -586,6 +586,33 @@ fn odometer_bend_sigma(ds_m: f64, turn_rad: f64, window_s: f64) -> f64 {
 }
 
 impl Runner {
+    fn new(
+        ekf: Ekf,
+        aiding: Aiding,
+        markers: BTreeMap<String, SurveyMarker>,
+        pass_time_sigma_s: f64,
+        meters_per_tick: f64,
+    ) -> Self {
+        Self {
+            ekf,
+            aiding,
+            pending: None,
+            odo: OdometerWindow {
+                start: None,
+                meters_per_tick,
+                still_windows: 0,
+                excluded_since: vec![],
+            },
+            markers,
+            pass_time_sigma_s,
+            ins_distance_m: 0.0,
+            turn_rad: 0.0,
+            deferred: VecDeque::new(),
+            outcomes: vec![],
+            events: vec![],
+        }
+    }
+
     fn input_time(i: &Input) -> u64 {
         match i {
             Input::Imu(s) => s.t_ns,
@@ -784,24 +811,13 @@ impl ForwardStage {
         );
         let ekf = Ekf::new(d.start, &p0, Direction::Forward, self.cfg.clone())
             .context("initial covariance is not positive definite")?;
-        let mut runner = Box::new(Runner {
+        let mut runner = Box::new(Runner::new(
             ekf,
-            aiding: self.aiding,
-            pending: None,
-            odo: OdometerWindow {
-                start: None,
-                meters_per_tick: self.meters_per_tick,
-                still_windows: 0,
-                excluded_since: vec![],
-            },
-            markers: std::mem::take(&mut self.markers),
-            pass_time_sigma_s: self.pass_time_sigma_s,
-            ins_distance_m: 0.0,
-            turn_rad: 0.0,
-            deferred: VecDeque::new(),
-            outcomes: vec![],
-            events: vec![],
-        });
+            self.aiding,
+            std::mem::take(&mut self.markers),
+            self.pass_time_sigma_s,
+            self.meters_per_tick,
+        ));
         outs.push(PassOut::Aligned(d.report));
         for s in d.pending {
             runner.imu(s)?;
@@ -1133,36 +1149,16 @@ pub fn process(
         }),
         cfg: cfg.clone(),
         aiding: opts.aiding,
-        markers,
+        markers: markers.clone(),
         pass_time_sigma_s: opts.pass_time_sigma_s,
         meters_per_tick,
         period_ns,
         next_ns: 0,
     };
-    let topics = ["/imu", "/odometer", "/marker_pass"];
-    let mut g = Graph::new(16);
-    let src = InputSource {
-        messages: IndexedMessages::open(input, &topics, None, Order::Forward)?,
-        path: input.to_path_buf(),
-        reverse: false,
-        last_imu_ns: None,
-    };
-    let port = g.source("read", src);
-    let port = g.stage("forward", port, fwd_stage);
-    let sink = PassSink::<FWD> {
-        spill: SpillWriter::create(&out_dir, "forward")?,
-        alignment: None,
-        done: None,
-        progress: Progress::new(
-            "forward",
-            (t_last - t_first) / 1_000_000_000,
-            "s",
-            opts.quiet,
-        ),
-        t0_ns: t_first,
-        t1_ns: t_last,
-    };
-    let ((fwd_spill, alignment, fwd_done), _) = g.finish("spill", port, sink)?;
+    let span = (t_first, t_last);
+    let (fwd_spill, alignment, fwd_done) = run_pass::<_, FWD>(
+        input, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts.quiet,
+    )?;
     let alignment = alignment.context("navigation never started")?;
     let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
     let t_start = alignment_start(&fwd_spill)?;
@@ -1191,27 +1187,13 @@ pub fn process(
         ekf.odo_scale = f.odo_scale;
         ekf.odo_mis_rad = f.odo_mis_rad;
         ekf.distance_m = fwd_done.ekf.distance_m;
-        let runner = Box::new(Runner {
+        let runner = Box::new(Runner::new(
             ekf,
-            aiding: opts.aiding,
-            pending: None,
-            odo: OdometerWindow {
-                start: None,
-                meters_per_tick,
-                still_windows: 0,
-                excluded_since: vec![],
-            },
-            markers: survey
-                .of_kind(MarkerKind::Marker)
-                .map(|m| (m.id.clone(), m.clone()))
-                .collect(),
-            pass_time_sigma_s: opts.pass_time_sigma_s,
-            ins_distance_m: 0.0,
-            turn_rad: 0.0,
-            deferred: VecDeque::new(),
-            outcomes: vec![],
-            events: vec![],
-        });
+            opts.aiding,
+            markers.clone(),
+            opts.pass_time_sigma_s,
+            meters_per_tick,
+        ));
         let mut forward = fwd_spill.reader(true)?;
         let next_fwd = forward.next_record()?.map(Box::new);
         let stage = BackwardStage {
@@ -1219,34 +1201,11 @@ pub fn process(
             forward,
             next_fwd,
         };
-        let mut g = Graph::new(16);
-        let src = InputSource {
-            messages: IndexedMessages::open(
-                input,
-                &topics,
-                Some((t_start, f.state.t_ns + 1)),
-                Order::Reverse,
-            )?,
-            path: input.to_path_buf(),
-            reverse: true,
-            last_imu_ns: None,
-        };
-        let port = g.source("read", src);
-        let port = g.stage("backward", port, stage);
-        let sink = PassSink::<MERGED> {
-            spill: SpillWriter::create(&out_dir, "merged")?,
-            alignment: None,
-            done: None,
-            progress: Progress::new(
-                "backward",
-                (t_last - t_first) / 1_000_000_000,
-                "s",
-                opts.quiet,
-            ),
-            t0_ns: t_last,
-            t1_ns: t_first,
-        };
-        let ((m, _, done), _) = g.finish("spill", port, sink)?;
+        let end_ns = f.state.t_ns;
+        let range = Some((t_start, end_ns + 1));
+        let (m, _, done) = run_pass::<_, MERGED>(
+            input, stage, "backward", &out_dir, "merged", range, true, span, opts.quiet,
+        )?;
         (Some(m), done)
     };
 
@@ -1264,6 +1223,58 @@ pub fn process(
         launch_start,
         t_last,
     )
+}
+
+/// One pass: read the navigation topics (forward, or in reverse over `range`),
+/// run `stage`, spill its records; returns the spill and the pass's results.
+#[allow(clippy::too_many_arguments)]
+fn run_pass<S, const W: usize>(
+    input: &Path,
+    stage: S,
+    label: &str,
+    out_dir: &Path,
+    tag: &str,
+    range: Option<(u64, u64)>,
+    reverse: bool,
+    (t_first, t_last): (u64, u64),
+    quiet: bool,
+) -> Result<(Spill<W>, Option<AlignmentReport>, Option<Box<Runner>>)>
+where
+    S: Stage<In = Vec<Input>, Out = Vec<PassOut>>,
+{
+    let order = if reverse {
+        Order::Reverse
+    } else {
+        Order::Forward
+    };
+    let mut g = Graph::new(16);
+    let src = InputSource {
+        messages: IndexedMessages::open(
+            input,
+            &["/imu", "/odometer", "/marker_pass"],
+            range,
+            order,
+        )?,
+        path: input.to_path_buf(),
+        reverse,
+        last_imu_ns: None,
+    };
+    let port = g.source("read", src);
+    let port = g.stage(label, port, stage);
+    let (t0_ns, t1_ns) = if reverse {
+        (t_last, t_first)
+    } else {
+        (t_first, t_last)
+    };
+    let sink = PassSink::<W> {
+        spill: SpillWriter::create(out_dir, tag)?,
+        alignment: None,
+        done: None,
+        progress: Progress::new(label, (t_last - t_first) / 1_000_000_000, "s", quiet),
+        t0_ns,
+        t1_ns,
+    };
+    Ok(g.finish("spill", port, sink)?.0)
 }
 
 /// Time of the first forward record (the start of navigation).
