@@ -6,22 +6,29 @@
 //! uncertainty; the backward one from the forward final state with a large
 //! covariance. Prints errors against truth for forward, backward and merged.
 //!
+//! The odometer goes through the product's wheel combiner and is applied when
+//! the state reaches its time (in reverse file order the odometer sample of a
+//! timestamp can precede its IMU sample); the backward filter gates markers
+//! by the leave-one-out test against the forward prior, as `process` does.
+//!
 //! Debugging knobs (environment): `TRUTHEND` starts the backward filter from
-//! the true end state; `SMALLPB` gives it the forward's initial covariance;
-//! `NOMARKERS`, `NOODO` (no odometer at all), `NOZUPT`, `NOALONG` (odometer
-//! speed row ignored), `NONHC` (lateral/vertical rows ignored) switch
-//! measurements off; `PRINT` prints errors every 30 s (`NEAR=<chainage m>`:
-//! every 0.3 s within 15 m of it); `VERBOSE` prints every marker update.
-//! With these the backward filter's drift at stalls (issue 10 note) shows on
-//! perfect data: `NOMARKERS=1 TRUTHEND=1 PRINT=1`.
+//! the true end state; `NOMARKERS`, `NOODO` (no odometer at all), `NOZUPT`
+//! switch measurements off; `NODEFER` applies odometer samples on arrival (the
+//! session-1 "drift at stalls" was this timing slip); `NONHC` loosens the
+//! lateral/vertical rows; `PRINT` prints errors every 30 s (`NEAR=<chainage
+//! m>`: every 0.3 s within 15 m of it); `VERBOSE` prints every marker update;
+//! `TRACEB=<n>` prints the backward filter's errors, sigmas and sensor
+//! estimates every n truth epochs; `ODOTRACE=<t0>,<t1>` prints odometer
+//! innovations between those state times (s).
 use nalgebra::{SMatrix, UnitQuaternion, Vector3};
 use pignav::earth::{Geodetic, enu_from};
-use pignav::filter::ekf::{Direction, Ekf, FilterConfig};
+use pignav::filter::ekf::{Direction, Ekf, FilterConfig, Gate};
 use pignav::filter::model::{SensorClass, initial_variances};
 use pignav::ins::{ImuIncrement, NavState};
 use pignav::io::{IndexedMessages, Order};
 use pignav::markers::{MarkerKind, Survey};
 use pignav::msg;
+use pignav::odometer::WheelCombiner;
 use pignav::report::evaluate::Percentiles;
 
 fn nav(t: &msg::NavState) -> NavState {
@@ -45,6 +52,7 @@ fn pass(
     ekf: &mut Ekf,
     range: (u64, u64),
     epochs: &std::collections::BTreeSet<u64>,
+    priors: &mut std::collections::BTreeMap<String, (Geodetic, nalgebra::Matrix3<f64>)>,
     mut at_epoch: impl FnMut(&Ekf),
 ) -> anyhow::Result<usize> {
     let order = match ekf.direction {
@@ -52,9 +60,9 @@ fn pass(
         Direction::Backward => Order::Reverse,
     };
     let mut pending: Option<ImuIncrement> = None;
-    let mut window: Option<Vec<i64>> = None;
-    let mut odo_count = 0;
-    let mut still = 0;
+    let mut comb = WheelCombiner::new(100_000_000, 0.003, 0.71);
+    let mut turn = 0.0f64;
+    let mut odo_wait: Option<msg::OdometerSample> = None;
     let mut rejected = 0;
     for m in IndexedMessages::open(
         &dir.join("run.mcap"),
@@ -87,8 +95,12 @@ fn pass(
                         pending = Some(cur);
                     }
                 }
+                turn += (cur.dtheta_rad.norm() - 7.3e-5 * cur.dt_s).max(0.0);
                 if epochs.contains(&ekf.state.t_ns) {
                     at_epoch(ekf);
+                }
+                if let Some(s) = odo_wait.take() {
+                    odometer(ekf, s, &mut comb, &mut turn)?;
                 }
             }
             "/odometer" => {
@@ -96,33 +108,16 @@ fn pass(
                     continue;
                 }
                 let s: msg::OdometerSample = m.decode()?;
-                let Some(w) = &window else {
-                    window = Some(s.ticks);
-                    continue;
-                };
-                odo_count += 1;
-                if odo_count % 10 != 0 {
+                // Within one timestamp the reverse file order may put the
+                // odometer before the IMU sample: step the state to its time first.
+                if ekf.direction == Direction::Backward
+                    && std::env::var("NODEFER").is_err()
+                    && ekf.state.t_ns > s.timestamp_ns
+                {
+                    odo_wait = Some(s);
                     continue;
                 }
-                // Tick increments over the window, positive in either direction of time.
-                let inc: Vec<i64> = s.ticks.iter().zip(w).map(|(a, b)| (a - b).abs()).collect();
-                window = Some(s.ticks);
-                let max = *inc.iter().max().unwrap();
-                let good: Vec<i64> = inc
-                    .iter()
-                    .copied()
-                    .filter(|&d| (d as f64) >= 0.6 * max as f64 - 2.0)
-                    .collect();
-                let ds = good.iter().sum::<i64>() as f64 / good.len() as f64 * 0.003;
-                still = if max == 0 { still + 1 } else { 0 };
-                if still >= 2 && std::env::var("NOZUPT").is_err() {
-                    ekf.update_zero_velocity()?;
-                } else {
-                    ekf.update_odometer(
-                        ds,
-                        0.003 / 6f64.sqrt() / (good.len() as f64).sqrt() + 0.002 * ds,
-                    )?;
-                }
+                odometer(ekf, s, &mut comb, &mut turn)?;
             }
             "/marker_pass" => {
                 let p: msg::MarkerPass = m.decode()?;
@@ -137,15 +132,29 @@ fn pass(
                 }
                 let fix = Geodetic::from_deg(mk.latitude_deg, mk.longitude_deg, mk.height_m);
                 let speed = ekf.state.vel_enu_m_s.norm();
-                let inn = ekf.update_position(
-                    &fix,
+                let r = ekf.marker_noise(
                     &Vector3::new(
                         mk.sigma_horizontal_m,
                         mk.sigma_horizontal_m,
                         mk.sigma_vertical_m,
                     ),
                     speed * 0.05,
-                )?;
+                );
+                let prior = (ekf.state.pos, ekf.position_covariance()?);
+                // Backward: the leave-one-out gate against the forward prior (as in process).
+                let gate = match priors.get(&p.marker_id) {
+                    Some((xf, pf)) if ekf.direction == Direction::Backward => {
+                        match pignav::smooth::leave_one_out(&fix, &r, xf, pf, &prior.0, &prior.1) {
+                            Some(l) => Gate::Decided(l.nis <= ekf.config().gate_chi2_3dof),
+                            None => ekf.marker_gate(),
+                        }
+                    }
+                    _ => ekf.marker_gate(),
+                };
+                if ekf.direction == Direction::Forward {
+                    priors.insert(p.marker_id.clone(), prior);
+                }
+                let inn = ekf.update_position(&fix, &r, gate)?;
                 if std::env::var("VERBOSE").is_ok() {
                     eprintln!(
                         "{:?}: {} {} y {:.2?} nis {:.1} sig {:.2?}",
@@ -173,6 +182,46 @@ fn pass(
         }
     }
     Ok(rejected)
+}
+
+/// One odometer sample through the product's wheel combiner (0.1 s windows);
+/// `turn_rad` is the body turn since the last window.
+fn odometer(
+    ekf: &mut Ekf,
+    s: msg::OdometerSample,
+    comb: &mut WheelCombiner,
+    turn_rad: &mut f64,
+) -> anyhow::Result<()> {
+    let Some(step) = comb.feed(s.timestamp_ns, &s.ticks, *turn_rad, &mut Vec::new()) else {
+        return Ok(());
+    };
+    *turn_rad = 0.0;
+    if step.still && std::env::var("NOZUPT").is_err() {
+        ekf.update_zero_velocity()?;
+        return Ok(());
+    }
+    let inn = ekf.update_odometer(step.ds_m, step.sigma_m)?;
+    if let Ok(r) = std::env::var("ODOTRACE") {
+        let v: Vec<f64> = r.split(',').filter_map(|x| x.parse().ok()).collect();
+        let t = ekf.state.t_ns as f64 * 1e-9;
+        if v.len() == 2
+            && t >= v[0]
+            && t <= v[1]
+            && let Some(i) = inn
+        {
+            println!(
+                "ODO {:?} t {:.2} ds {:.4} y {:.4?} s {:.4?} k {:.5} mu {:.4?}",
+                ekf.direction,
+                t,
+                step.ds_m,
+                i.y.as_slice(),
+                i.s_diag.map(f64::sqrt).as_slice(),
+                ekf.odo_scale,
+                [ekf.odo_mis_rad.0, ekf.odo_mis_rad.1]
+            );
+        }
+    }
+    Ok(())
 }
 
 fn errors(truth: &NavState, est: &NavState) -> (f64, f64) {
@@ -219,9 +268,18 @@ fn main() -> anyhow::Result<()> {
     )
     .unwrap();
     let mut fsol: std::collections::BTreeMap<u64, (NavState, Cov9)> = Default::default();
-    let rf = pass(&dir, &survey, &mut fwd, (t0 + 1, t_end + 1), &epochs, |e| {
-        fsol.insert(e.state.t_ns, (e.state, e.nav_covariance()));
-    })?;
+    let mut priors = Default::default();
+    let rf = pass(
+        &dir,
+        &survey,
+        &mut fwd,
+        (t0 + 1, t_end + 1),
+        &epochs,
+        &mut priors,
+        |e| {
+            fsol.insert(e.state.t_ns, (e.state, e.nav_covariance()));
+        },
+    )?;
     // Backward: from the forward end state, "no prior information" on the navigation errors.
     let pb = initial_variances(
         &class,
@@ -250,17 +308,57 @@ fn main() -> anyhow::Result<()> {
     bwd.odo_scale = fwd.odo_scale;
     bwd.odo_mis_rad = fwd.odo_mis_rad;
     let mut merged: Vec<(u64, NavState, NavState, NavState)> = Vec::new();
-    let rb = pass(&dir, &survey, &mut bwd, (t0, t_end + 1), &epochs, |e| {
-        let Some((f, pf)) = fsol.get(&e.state.t_ns) else {
-            return;
-        };
-        let b = e.state;
-        let pbk = e.nav_covariance();
-        let Some((s, _)) = pignav::smooth::merge(f, pf, &b, &pbk) else {
-            return;
-        };
-        merged.push((f.t_ns, *f, b, s));
-    })?;
+    let tmap0: std::collections::BTreeMap<u64, &msg::NavState> =
+        truth.iter().map(|t| (t.timestamp_ns, t)).collect();
+    let trace = std::env::var("TRACEB")
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok());
+    let mut k_trace = 0u64;
+    let rb = pass(
+        &dir,
+        &survey,
+        &mut bwd,
+        (t0, t_end + 1),
+        &epochs,
+        &mut priors,
+        |e| {
+            if let Some(every) = trace {
+                k_trace += 1;
+                if k_trace.is_multiple_of(every) {
+                    let tr = nav(tmap0[&e.state.t_ns]);
+                    let d = enu_from(&tr.pos, &e.state.pos);
+                    let a = pignav::filter::model::attitude_error(&e.state.dcm(), &tr.dcm())
+                        .map(|a| a.to_degrees());
+                    let (sp, sa) = e.sigmas();
+                    println!(
+                        "B t {:.1} dist {:.1} v {:.3} dENU {:.3?} sp {:.2?} att {:.4?} sig_att {:.4?} bg {:.4?} deg/h ba {:.1?} ug k {:.5} mu {:.4?}",
+                        e.state.t_ns as f64 * 1e-9,
+                        tmap0[&e.state.t_ns].distance_m,
+                        tr.vel_enu_m_s.norm(),
+                        d.as_slice(),
+                        sp.as_slice(),
+                        a.as_slice(),
+                        sa.map(f64::to_degrees).as_slice(),
+                        ((e.gyro_bias_rad_s + e.gyro_gm_rad_s) * 180.0 / std::f64::consts::PI
+                            * 3600.0)
+                            .as_slice(),
+                        ((e.accel_bias_m_s2 + e.accel_gm_m_s2) / 9.80665e-6).as_slice(),
+                        e.odo_scale,
+                        [e.odo_mis_rad.0.to_degrees(), e.odo_mis_rad.1.to_degrees()],
+                    );
+                }
+            }
+            let Some((f, pf)) = fsol.get(&e.state.t_ns) else {
+                return;
+            };
+            let b = e.state;
+            let pbk = e.nav_covariance();
+            let Some((s, _)) = pignav::smooth::merge(f, pf, &b, &pbk) else {
+                return;
+            };
+            merged.push((f.t_ns, *f, b, s));
+        },
+    )?;
     let tmap: std::collections::BTreeMap<u64, &msg::NavState> =
         truth.iter().map(|t| (t.timestamp_ns, t)).collect();
     let (mut fh, mut fv, mut bh, mut bv, mut sh, mut sv) =

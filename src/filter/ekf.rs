@@ -57,6 +57,18 @@ impl Default for FilterConfig {
     }
 }
 
+/// How a measurement is gated.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Gate {
+    /// Always applied.
+    None,
+    /// Applied when the normalized innovation squared is at most this bound.
+    Chi2(f64),
+    /// The decision was made outside the filter (e.g. by a leave-one-out
+    /// test against the other direction's solution): apply or not.
+    Decided(bool),
+}
+
 /// What a measurement did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Innovation<const M: usize> {
@@ -250,7 +262,7 @@ impl Ekf {
         h: &SMatrix<f64, M, N>,
         r_diag: &SVector<f64, M>,
         y: &SVector<f64, M>,
-        gate_nis: Option<f64>,
+        gate: Gate,
     ) -> anyhow::Result<Innovation<M>> {
         let mut s_diag = SVector::<f64, M>::zeros();
         for i in 0..M {
@@ -263,7 +275,11 @@ impl Ekf {
             .cholesky()
             .map(|c| y.dot(&c.solve(y)))
             .unwrap_or(f64::INFINITY);
-        let accepted = gate_nis.is_none_or(|g| nis <= g);
+        let accepted = match gate {
+            Gate::None => true,
+            Gate::Chi2(g) => nis <= g,
+            Gate::Decided(a) => a,
+        };
         if accepted {
             let mut dx = StateVec::zeros();
             self.p.update_vector(&mut dx, h, r_diag, y).map_err(|e| {
@@ -312,7 +328,7 @@ impl Ekf {
         );
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
-        self.update(&h, &r, &y, None).map(Some)
+        self.update(&h, &r, &y, Gate::None).map(Some)
     }
 
     /// Zero velocity while the tool stands still.
@@ -321,26 +337,47 @@ impl Ekf {
         let r = SVector::<f64, 3>::repeat(self.cfg.zupt_sigma_m_s.powi(2));
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
-        self.update(&model::zero_velocity_h(), &r, &y, None)
+        self.update(&model::zero_velocity_h(), &r, &y, Gate::None)
     }
 
-    /// A position fix (a marker pass, zI): `fix` with 1σ `sigma_enu_m`, plus an
-    /// along-track uncertainty `along_track_sigma_m` (speed × pass-time
-    /// uncertainty) in the direction of motion. Gated by chi-square (3 dof).
-    pub fn update_position(
-        &mut self,
-        fix: &Geodetic,
+    /// Noise covariance (ENU, m²) of a marker fix: the survey's 1σ
+    /// `sigma_enu_m` plus an along-track term `along_track_sigma_m` (speed ×
+    /// pass-time uncertainty) in the current direction of motion.
+    pub fn marker_noise(
+        &self,
         sigma_enu_m: &Vector3<f64>,
         along_track_sigma_m: f64,
-    ) -> anyhow::Result<Innovation<3>> {
-        self.covariance_step()?;
-        let y = crate::earth::enu_from(fix, &self.state.pos);
+    ) -> Matrix3<f64> {
         let mut r = Matrix3::from_diagonal(&sigma_enu_m.map(|s| s * s));
         let v = self.state.vel_enu_m_s;
         if v.norm() > 1e-3 {
             let u = v / v.norm();
             r += along_track_sigma_m.powi(2) * u * u.transpose();
         }
+        r
+    }
+
+    /// Covariance (ENU, m²) of the position error, after bringing the
+    /// covariance up to the state time.
+    pub fn position_covariance(&mut self) -> anyhow::Result<Matrix3<f64>> {
+        self.covariance_step()?;
+        Ok(self
+            .p
+            .covariance()
+            .fixed_view::<3, 3>(POS, POS)
+            .into_owned())
+    }
+
+    /// A position fix (a marker pass, zI): `fix` with noise covariance `r`
+    /// (ENU, m², see [`Ekf::marker_noise`]), gated by `gate` (3 dof).
+    pub fn update_position(
+        &mut self,
+        fix: &Geodetic,
+        r: &Matrix3<f64>,
+        gate: Gate,
+    ) -> anyhow::Result<Innovation<3>> {
+        self.covariance_step()?;
+        let y = crate::earth::enu_from(fix, &self.state.pos);
         // Decorrelate R = L Lᵀ: z̄ = L⁻¹ z has identity noise (Bierman 1977 §II.5).
         let l = r
             .cholesky()
@@ -351,14 +388,14 @@ impl Ekf {
             .ok_or_else(|| anyhow::anyhow!("marker covariance not invertible"))?;
         let h = l_inv * model::position_h();
         let y_bar = l_inv * y;
-        let mut inn = self.update(
-            &h,
-            &SVector::<f64, 3>::repeat(1.0),
-            &y_bar,
-            Some(self.cfg.gate_chi2_3dof),
-        )?;
+        let mut inn = self.update(&h, &SVector::<f64, 3>::repeat(1.0), &y_bar, gate)?;
         inn.y = y;
         Ok(inn)
+    }
+
+    /// The chi-square bound of this filter's own marker gate (3 dof).
+    pub fn marker_gate(&self) -> Gate {
+        Gate::Chi2(self.cfg.gate_chi2_3dof)
     }
 
     /// Covariance of the navigation errors (δr ENU m, δv m/s, φ rad): the

@@ -22,7 +22,7 @@ use super::{Emitter, Graph, Sink, Source, Stage};
 use crate::align::{QUIET_WINDOW_S, QuietWindow, baseline_heading_rad, basic_attitude};
 use crate::earth::attitude::{euler_from_dcm, quat_from_dcm, quat_from_euler};
 use crate::earth::{Geodetic, ecef_to_enu_matrix, enu_from, geodetic_at_enu};
-use crate::filter::ekf::{Direction, Ekf, FilterConfig};
+use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate};
 use crate::filter::model::{SensorClass, initial_variances};
 use crate::ins::{ImuIncrement, NavState};
 use crate::io::spill::{Spill, SpillReader, SpillWriter};
@@ -31,7 +31,9 @@ use crate::io::{
 };
 use crate::markers::{MarkerKind, Survey, SurveyMarker};
 use crate::msg;
+use crate::odometer::{Exclusion, WheelCombiner};
 use crate::progress::Progress;
+use crate::smooth::{LeaveOneOut, leave_one_out};
 
 /// Which corrections the solution uses (contract §5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -419,101 +421,28 @@ fn point_from(state: NavState, p: &Cov9, distance_m: f64) -> NavPoint {
 
 // ---------------------------------------------------------------- odometer
 
-/// Odometer windows: path length over ~0.1 s from the wheels that agree.
-struct OdometerWindow {
-    start: Option<(u64, Vec<i64>)>,
-    meters_per_tick: f64,
-    still_windows: u32,
-    /// Per wheel: time the current exclusion episode began.
-    excluded_since: Vec<Option<u64>>,
-}
-
 /// Odometer window length, ns.
 const ODO_WINDOW_NS: u64 = 100_000_000;
 
-struct OdoStep {
-    ds_m: f64,
-    sigma_m: f64,
-    still: bool,
-}
+/// Wheel distance from the pipe axis when the run does not give the pipe's
+/// outer diameter, m (a 56" pipe: generous, it only widens the bend tolerance).
+const DEFAULT_WHEEL_RADIUS_M: f64 = 0.71;
 
-impl OdometerWindow {
-    /// Feeds one sample; returns a step when a window closes, and any wheel
-    /// exclusion episode that ended (wheel, from, to) as events.
-    fn feed(&mut self, t_ns: u64, ticks: &[i64], events: &mut Vec<Event>) -> Option<OdoStep> {
-        let Some((t0, start)) = &self.start else {
-            self.start = Some((t_ns, ticks.to_vec()));
-            self.excluded_since = vec![None; ticks.len()];
-            return None;
-        };
-        if t_ns.abs_diff(*t0) < ODO_WINDOW_NS || ticks.len() != start.len() {
-            return None;
-        }
-        // Increments are positive in either direction of time.
-        let inc: Vec<i64> = ticks
-            .iter()
-            .zip(start)
-            .map(|(a, b)| (a - b).abs())
-            .collect();
-        self.start = Some((t_ns, ticks.to_vec()));
-        let max = inc.iter().copied().max().unwrap_or(0);
-        // A wheel is left out when it counts far below the best one: stuck or
-        // slipping. In a 3 D elbow the inner wheel of three at the wall rolls
-        // (1 − 0.71/4.26)/(1 + 0.71/4.26) ≈ 0.71 of the outer one, so 0.6 keeps it.
-        let keep: Vec<bool> = inc
-            .iter()
-            .map(|&d| (d as f64) >= 0.6 * max as f64 - 2.0)
-            .collect();
-        for (w, &k) in keep.iter().enumerate() {
-            match (k, self.excluded_since[w]) {
-                (false, None) => self.excluded_since[w] = Some(t_ns),
-                (true, Some(since)) => {
-                    self.excluded_since[w] = None;
-                    events.push(Event::warn(
-                        since.min(t_ns),
-                        format!(
-                            "odometer wheel {w} excluded from t={} ns to t={} ns: it counted far fewer ticks than the others (stuck or slipping)",
-                            since.min(t_ns),
-                            since.max(t_ns)
-                        ),
-                    ));
-                }
-                _ => {}
-            }
-        }
-        let used: Vec<i64> = inc
-            .iter()
-            .zip(&keep)
-            .filter(|(_, k)| **k)
-            .map(|(d, _)| *d)
-            .collect();
-        let n = used.len().max(1) as f64;
-        let ds_m = used.iter().sum::<i64>() as f64 / n * self.meters_per_tick;
-        self.still_windows = if max == 0 { self.still_windows + 1 } else { 0 };
-        // Quantization: each window's count is off by the difference of two
-        // uniform errors of one tick (σ = tick/√6), averaged over the wheels;
-        // plus 0.2 % for wheel-to-wheel geometry in bends.
-        let sigma_m = self.meters_per_tick / 6f64.sqrt() / n.sqrt() + 0.002 * ds_m;
-        Some(OdoStep {
-            ds_m,
-            sigma_m,
-            still: self.still_windows >= 2,
-        })
-    }
-
-    fn finish(&mut self, t_ns: u64, events: &mut Vec<Event>) {
-        for (w, since) in self.excluded_since.iter_mut().enumerate() {
-            if let Some(s) = since.take() {
-                events.push(Event::warn(
-                    s.min(t_ns),
-                    format!(
-                        "odometer wheel {w} excluded from t={} ns to the end of the pass",
-                        s.min(t_ns)
-                    ),
-                ));
-            }
-        }
-    }
+fn exclusion_event(e: &Exclusion, to_end: bool) -> Event {
+    Event::warn(
+        e.from_ns,
+        if to_end {
+            format!(
+                "odometer wheel {} excluded from t={} ns to the end of the pass",
+                e.wheel, e.from_ns
+            )
+        } else {
+            format!(
+                "odometer wheel {} excluded from t={} ns to t={} ns: it counted fewer ticks than the others (stuck or slipping)",
+                e.wheel, e.from_ns, e.to_ns
+            )
+        },
+    )
 }
 
 // ---------------------------------------------------------------- events and markers
@@ -546,9 +475,18 @@ impl Event {
 #[derive(Clone, Debug)]
 struct MarkerOutcome {
     id: String,
+    /// Pass time, ns.
+    t_ns: u64,
     direction: Direction,
     accepted: bool,
+    /// This filter's own normalized innovation squared (3 dof).
     nis: f64,
+    /// The filter's position before it applied the pass, and its covariance.
+    prior_pos: Geodetic,
+    prior_cov_m2: Matrix3<f64>,
+    /// Backward only: the leave-one-out check against the forward prior,
+    /// which made the backward filter's gating decision.
+    loo: Option<LeaveOneOut>,
 }
 
 // ---------------------------------------------------------------- filter runner
@@ -558,7 +496,7 @@ struct Runner {
     ekf: Ekf,
     aiding: Aiding,
     pending: Option<ImuIncrement>,
-    odo: OdometerWindow,
+    odo: WheelCombiner,
     markers: BTreeMap<String, SurveyMarker>,
     pass_time_sigma_s: f64,
     ins_distance_m: f64,
@@ -569,6 +507,9 @@ struct Runner {
     /// may put them before the IMU sample of that time.
     deferred: VecDeque<Input>,
     outcomes: Vec<MarkerOutcome>,
+    /// Backward only: the forward filter's priors at each pass, keyed by
+    /// marker id and pass time, for the leave-one-out gate.
+    forward_priors: BTreeMap<(String, u64), (Geodetic, Matrix3<f64>)>,
     events: Vec<Event>,
 }
 
@@ -592,23 +533,20 @@ impl Runner {
         markers: BTreeMap<String, SurveyMarker>,
         pass_time_sigma_s: f64,
         meters_per_tick: f64,
+        wheel_radius_m: f64,
     ) -> Self {
         Self {
             ekf,
             aiding,
             pending: None,
-            odo: OdometerWindow {
-                start: None,
-                meters_per_tick,
-                still_windows: 0,
-                excluded_since: vec![],
-            },
+            odo: WheelCombiner::new(ODO_WINDOW_NS, meters_per_tick, wheel_radius_m),
             markers,
             pass_time_sigma_s,
             ins_distance_m: 0.0,
             turn_rad: 0.0,
             deferred: VecDeque::new(),
             outcomes: vec![],
+            forward_priors: BTreeMap::new(),
             events: vec![],
         }
     }
@@ -690,7 +628,11 @@ impl Runner {
     }
 
     fn odometer(&mut self, t_ns: u64, ticks: &[i64]) -> Result<()> {
-        let Some(step) = self.odo.feed(t_ns, ticks, &mut self.events) else {
+        let mut ended = vec![];
+        let step = self.odo.feed(t_ns, ticks, self.turn_rad, &mut ended);
+        self.events
+            .extend(ended.iter().map(|e| exclusion_event(e, false)));
+        let Some(step) = step else {
             return Ok(());
         };
         if self.aiding == Aiding::None {
@@ -723,20 +665,40 @@ impl Runner {
         let dt_state_s = t_ns.abs_diff(self.ekf.state.t_ns) as f64 * 1e-9;
         let along = self.ekf.state.vel_enu_m_s.norm()
             * (self.pass_time_sigma_s.powi(2) + dt_state_s.powi(2)).sqrt();
-        let inn = self.ekf.update_position(
-            &fix,
+        let r = self.ekf.marker_noise(
             &Vector3::new(
                 m.sigma_horizontal_m,
                 m.sigma_horizontal_m,
                 m.sigma_vertical_m,
             ),
             along,
-        )?;
+        );
+        let prior_pos = self.ekf.state.pos;
+        let prior_cov_m2 = self.ekf.position_covariance()?;
+        // Backward, the gate is the leave-one-out test against the forward
+        // prediction: the two filters' positions before either applied this
+        // pass, merged. It uses everything but the marker itself, so it
+        // stays sharp while the backward filter alone is still uncertain
+        // (its heading is unknown until it has passed two markers) and it
+        // cannot be fooled by one filter's drift.
+        let loo = self
+            .forward_priors
+            .get(&(id.to_string(), t_ns))
+            .and_then(|(x_f, p_f)| leave_one_out(&fix, &r, x_f, p_f, &prior_pos, &prior_cov_m2));
+        let gate = match &loo {
+            Some(l) => Gate::Decided(l.nis <= self.ekf.config().gate_chi2_3dof),
+            None => self.ekf.marker_gate(),
+        };
+        let inn = self.ekf.update_position(&fix, &r, gate)?;
         self.outcomes.push(MarkerOutcome {
             id: id.to_string(),
+            t_ns,
             direction: self.ekf.direction,
             accepted: inn.accepted,
             nis: inn.nis,
+            prior_pos,
+            prior_cov_m2,
+            loo,
         });
         Ok(())
     }
@@ -775,6 +737,7 @@ struct ForwardStage {
     markers: BTreeMap<String, SurveyMarker>,
     pass_time_sigma_s: f64,
     meters_per_tick: f64,
+    wheel_radius_m: f64,
     period_ns: u64,
     next_ns: u64,
 }
@@ -817,6 +780,7 @@ impl ForwardStage {
             std::mem::take(&mut self.markers),
             self.pass_time_sigma_s,
             self.meters_per_tick,
+            self.wheel_radius_m,
         ));
         outs.push(PassOut::Aligned(d.report));
         for s in d.pending {
@@ -876,7 +840,9 @@ impl Stage for ForwardStage {
             FwdPhase::Run(mut r) => {
                 r.flush_due(true)?;
                 let t = r.ekf.state.t_ns;
-                r.odo.finish(t, &mut r.events);
+                let open = r.odo.finish(t);
+                r.events
+                    .extend(open.iter().map(|e| exclusion_event(e, true)));
                 out.emit(vec![PassOut::Done { runner: r }])?;
             }
             FwdPhase::Finished => {}
@@ -966,7 +932,10 @@ impl Stage for BackwardStage {
         let mut runner = self.runner.take().context("backward pass finished twice")?;
         runner.flush_due(true)?;
         let t = runner.ekf.state.t_ns;
-        runner.odo.finish(t, &mut runner.events);
+        let open = runner.odo.finish(t);
+        runner
+            .events
+            .extend(open.iter().map(|e| exclusion_event(e, true)));
         out.emit(vec![PassOut::Done { runner }])?;
         Ok(())
     }
@@ -1122,6 +1091,17 @@ pub fn process(
             .with_context(|| format!("{}: metadata pignav.run odometer.meters_per_tick = `{s}` is not a positive number", input.display()))?,
         None => bail!("{}: metadata pignav.run has no odometer.meters_per_tick", input.display()),
     };
+    // The wheels run on the pipe wall: their distance from the axis is about
+    // half the outer diameter (the wall's thickness is within the tolerance).
+    let wheel_radius_m = match run_meta.get("pipe.outer_diameter_m") {
+        Some(s) => s
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .map(|d| 0.5 * d)
+            .with_context(|| format!("{}: metadata pignav.run pipe.outer_diameter_m = `{s}` is not a positive number", input.display()))?,
+        None => DEFAULT_WHEEL_RADIUS_M,
+    };
     let out_dir = output
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -1152,6 +1132,7 @@ pub fn process(
         markers: markers.clone(),
         pass_time_sigma_s: opts.pass_time_sigma_s,
         meters_per_tick,
+        wheel_radius_m,
         period_ns,
         next_ns: 0,
     };
@@ -1187,13 +1168,19 @@ pub fn process(
         ekf.odo_scale = f.odo_scale;
         ekf.odo_mis_rad = f.odo_mis_rad;
         ekf.distance_m = fwd_done.ekf.distance_m;
-        let runner = Box::new(Runner::new(
+        let mut runner = Box::new(Runner::new(
             ekf,
             opts.aiding,
             markers.clone(),
             opts.pass_time_sigma_s,
             meters_per_tick,
+            wheel_radius_m,
         ));
+        runner.forward_priors = fwd_done
+            .outcomes
+            .iter()
+            .map(|o| ((o.id.clone(), o.t_ns), (o.prior_pos, o.prior_cov_m2)))
+            .collect();
         let mut forward = fwd_spill.reader(true)?;
         let next_fwd = forward.next_record()?.map(Box::new);
         let stage = BackwardStage {
@@ -1482,7 +1469,13 @@ fn write_output(
         let rejected: Vec<String> = mine
             .iter()
             .filter(|o| !o.accepted)
-            .map(|o| format!("{:?} NIS {:.1}", o.direction, o.nis).to_lowercase())
+            .map(|o| match &o.loo {
+                Some(l) => format!(
+                    "leave-one-out NIS {:.1} (residual E {:.2} N {:.2} U {:.2} m against both filters without it)",
+                    l.nis, l.residual_enu_m.x, l.residual_enu_m.y, l.residual_enu_m.z
+                ),
+                None => format!("{:?} NIS {:.1}", o.direction, o.nis).to_lowercase(),
+            })
             .collect();
         let (t_msg, pass_time, residual, sigma, distance) =
             match (passes.get(&m.id), pass_positions.get(&m.id)) {

@@ -2,9 +2,9 @@
 //! the full navigation parameters of the two closed-loop filters, weighted
 //! by their covariances. Pure math.
 
-use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
-use crate::earth::{enu_from, geodetic_at_enu};
+use crate::earth::{Geodetic, enu_from, geodetic_at_enu};
 use crate::ins::NavState;
 
 /// Covariance of the navigation errors (δr ENU m, δv m/s, φ rad).
@@ -37,6 +37,45 @@ pub fn merge(f: &NavState, pf: &Cov9, b: &NavState, pb: &Cov9) -> Option<(NavSta
         },
         ps,
     ))
+}
+
+/// A position check of one fix against the two filters' predictions, each
+/// taken before it applied that fix: their merge is the smoothed position
+/// without the fix (leave-one-out; the seed's accuracy-assessment method).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LeaveOneOut {
+    /// Smoothed prediction without the fix, minus the fix: ENU, m.
+    pub residual_enu_m: Vector3<f64>,
+    /// Covariance of the prediction (ENU, m²), without the fix's own noise.
+    pub prediction_cov_m2: Matrix3<f64>,
+    /// Normalized residual squared against prediction + fix noise (3 dof).
+    pub nis: f64,
+}
+
+/// Leave-one-out residual of `fix` (noise covariance `r`, ENU m²) against the
+/// forward prediction (`x_f`, `p_f`) and the backward one (`x_b`, `p_b`),
+/// merged as in [`merge`]: e = e_f + P_f (P_f + P_b)⁻¹ (e_b − e_f),
+/// P = P_f − P_f (P_f + P_b)⁻¹ P_f, NIS = eᵀ (P + R)⁻¹ e.
+pub fn leave_one_out(
+    fix: &Geodetic,
+    r: &Matrix3<f64>,
+    x_f: &Geodetic,
+    p_f: &Matrix3<f64>,
+    x_b: &Geodetic,
+    p_b: &Matrix3<f64>,
+) -> Option<LeaveOneOut> {
+    let e_f = enu_from(fix, x_f);
+    let e_b = enu_from(fix, x_b);
+    let k = p_f * (p_f + p_b).try_inverse()?;
+    let e = e_f + k * (e_b - e_f);
+    let p = p_f - k * p_f;
+    let p = 0.5 * (p + p.transpose());
+    let nis = e.dot(&(p + r).cholesky()?.solve(&e));
+    Some(LeaveOneOut {
+        residual_enu_m: e,
+        prediction_cov_m2: p,
+        nis,
+    })
 }
 
 #[cfg(test)]
@@ -90,5 +129,25 @@ mod tests {
         )
         .unwrap();
         assert!(enu_from(&f.pos, &s.pos).norm() < 1e-5);
+    }
+
+    #[test]
+    fn leave_one_out_weights_the_two_predictions() {
+        // Forward 1 m east of the fix with σ 1 m, backward 1 m west with σ
+        // 0.5 m: the merge is e = 1 + (1/1.25)(−2) = −0.6 m east, its
+        // variance 1 − 1/1.25 = 0.2 m²; with R = 0.04 m² the NIS is
+        // 0.36 / 0.24 = 1.5 (exact arithmetic; 1e-6 covers the ENU
+        // conversion of metre offsets).
+        let fix = Geodetic::from_deg(52.0, 48.0, 100.0);
+        let x_f = geodetic_at_enu(&fix, &Vector3::new(1.0, 0.0, 0.0));
+        let x_b = geodetic_at_enu(&fix, &Vector3::new(-1.0, 0.0, 0.0));
+        let p_f = Matrix3::identity();
+        let p_b = Matrix3::identity() * 0.25;
+        let r = Matrix3::identity() * 0.04;
+        let l = leave_one_out(&fix, &r, &x_f, &p_f, &x_b, &p_b).unwrap();
+        assert!((l.residual_enu_m - Vector3::new(-0.6, 0.0, 0.0)).norm() < 1e-6);
+        assert!((l.prediction_cov_m2[(0, 0)] - 0.2).abs() < 1e-9);
+        assert!((l.prediction_cov_m2[(1, 1)] - 0.2).abs() < 1e-9);
+        assert!((l.nis - 1.5).abs() < 1e-5);
     }
 }
