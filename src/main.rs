@@ -81,6 +81,10 @@ enum Command {
         /// Also write the forward and backward solutions (/nav/forward, /nav/backward).
         #[arg(long)]
         diagnostics: bool,
+        /// Write /nav/crossval (each marker checked against the solution without it,
+        /// the leave-one-out residual) and print its summary by marker spacing.
+        #[arg(long)]
+        cross_validate: bool,
         /// 1-sigma uncertainty of a recorded marker pass time, s.
         #[arg(long, default_value_t = 0.05)]
         pass_time_sigma_s: f64,
@@ -151,6 +155,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             output,
             aiding,
             diagnostics,
+            cross_validate,
             pass_time_sigma_s,
             rate_hz,
             force,
@@ -159,6 +164,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = pignav::pipeline::process::ProcessOptions {
                 aiding,
                 diagnostics,
+                cross_validate,
                 pass_time_sigma_s,
                 rate_hz,
                 force,
@@ -181,6 +187,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     s.warnings,
                     s.output.display()
                 );
+            }
+            if cross_validate && !quiet {
+                eprintln!(
+                    "leave-one-out marker residuals (survey minus the solution without the marker):"
+                );
+                eprintln!(
+                    "  {:>16} {:>7}  {:>22}  {:>22}",
+                    "spacing", "markers", "horizontal 50/80/95 m", "vertical 50/80/95 m"
+                );
+                for c in &s.crossval {
+                    eprintln!(
+                        "  {:>16} {:>7}  {:>6.3} {:>6.3} {:>6.3}    {:>6.3} {:>6.3} {:>6.3}",
+                        format!("<= {:.0} m", c.max_spacing_m),
+                        c.markers,
+                        c.horizontal_m.p50,
+                        c.horizontal_m.p80,
+                        c.horizontal_m.p95,
+                        c.vertical_m.p50,
+                        c.vertical_m.p80,
+                        c.vertical_m.p95
+                    );
+                }
             }
         }
         Command::Evaluate {

@@ -103,6 +103,7 @@ class CaseResult:
 
     case: Case
     evaluation: dict[str, Any]
+    forward_evaluation: dict[str, Any] | None  # /nav/forward (process --diagnostics)
     simulate_s: float | None  # None when the simulation was reused
     process_s: float
     evaluate_s: float
@@ -293,7 +294,8 @@ def run_case(case: Case, args: argparse.Namespace) -> CaseResult:
     out = directory / "out.mcap"
     markers = directory / "markers.csv"
     cmd = [args.pignav, "process", str(directory / "run.mcap"), "--markers", str(markers),
-           "-o", str(out), "--force", "-q", "--aiding", args.aiding, *args.extra_process_args]
+           "-o", str(out), "--force", "-q", "--aiding", args.aiding, "--diagnostics",
+           *args.extra_process_args]
     _, process_s = run_step(case, "process", cmd)
     log(f"[{case.name}] process {process_s:.1f} s")
 
@@ -310,7 +312,17 @@ def run_case(case: Case, args: argparse.Namespace) -> CaseResult:
         raise CaseError(f"case {case.name}: evaluate JSON lacks {', '.join(missing)}\n"
                         f"  command: {shlex.join(cmd)}")
     log(f"[{case.name}] evaluate {evaluate_s:.1f} s")
-    return CaseResult(case, evaluation, simulate_s, process_s, evaluate_s)
+    # The forward filter alone, for the smoother's gain at mid-interval.
+    forward_evaluation = None
+    if args.aiding != "none":
+        cmd = [args.pignav, "evaluate", str(out), "--truth", str(directory / "truth.mcap"),
+               "--markers", str(markers), "--topic", "/nav/forward", "--json"]
+        stdout, _ = run_step(case, "evaluate forward", cmd)
+        try:
+            forward_evaluation = json.loads(stdout)
+        except ValueError as e:
+            raise CaseError(f"case {case.name}: evaluate of /nav/forward printed no valid JSON ({e})")
+    return CaseResult(case, evaluation, forward_evaluation, simulate_s, process_s, evaluate_s)
 
 
 def run_all(cases: list[Case], args: argparse.Namespace) -> list[CaseResult]:
@@ -423,6 +435,8 @@ class SpacingSummary:
     inside_h: list[float] = dataclasses.field(default_factory=list)
     inside_v: list[float] = dataclasses.field(default_factory=list)
     used_markers: list[float] = dataclasses.field(default_factory=list)
+    # H80 in the middle third of the marker intervals: forward / smoothed.
+    mid_gain: list[float] = dataclasses.field(default_factory=list)
     all_h80: list[float] = dataclasses.field(default_factory=list)
     all_h95: list[float] = dataclasses.field(default_factory=list)
     all_v80: list[float] = dataclasses.field(default_factory=list)
@@ -446,6 +460,10 @@ def summarize(spacing_m: float, results: list[CaseResult]) -> SpacingSummary:
             s.h95.append(c["horizontal_m"]["p95"])
             s.v80.append(c["vertical_m"]["p80"])
             s.v95.append(c["vertical_m"]["p95"])
+            fc = find_class(r.forward_evaluation, bound) if r.forward_evaluation else None
+            if c.get("middle_third") and fc is not None and fc.get("middle_third"):
+                s.mid_gain.append(ratio(fc["middle_third"]["horizontal_m"]["p80"],
+                                        c["middle_third"]["horizontal_m"]["p80"]))
         if e["within_80_bound"] is not None:
             s.inside_h.append(100 * e["within_80_bound"]["horizontal"])
             s.inside_v.append(100 * e["within_80_bound"]["vertical"])
@@ -483,8 +501,8 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
 def class_table(summaries: list[SpacingSummary]) -> str:
     """The main table: figures of the matching spacing class."""
     header = ["spacing m", "seeds", "H80 m", "H95 m", "V80 m", "V95 m", "H95/H80", "V95/V80",
-              "inside 80 % bound H/V", "markers used (median)", "process s (median)",
-              "target H80/V80", "met?"]
+              "inside 80 % bound H/V", "mid-interval H80 forward/smoothed",
+              "markers used (median)", "process s (median)", "target H80/V80", "met?"]
     rows = []
     for s in summaries:
         seeds = str(s.seeds)
@@ -501,6 +519,7 @@ def class_table(summaries: list[SpacingSummary]) -> str:
             spread(s.h80, fmt_m), spread(s.h95, fmt_m), spread(s.v80, fmt_m), spread(s.v95, fmt_m),
             spread(h_ratio, fmt_ratio), spread(v_ratio, fmt_ratio),
             inside,
+            spread(s.mid_gain, fmt_ratio),
             f"{statistics.median(s.used_markers):g}",
             spread(s.process_s, fmt_s),
             *target_verdict(s),

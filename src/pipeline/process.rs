@@ -33,6 +33,7 @@ use crate::markers::{MarkerKind, Survey, SurveyMarker};
 use crate::msg;
 use crate::odometer::{Exclusion, WheelCombiner};
 use crate::progress::Progress;
+use crate::report::evaluate::{Percentiles, SPACING_CLASSES_M};
 use crate::smooth::{LeaveOneOut, leave_one_out};
 
 /// Which corrections the solution uses (contract §5).
@@ -66,6 +67,8 @@ pub struct ProcessOptions {
     pub fix_rate_hz: f64,
     /// Write `/nav/forward` and `/nav/backward` too.
     pub diagnostics: bool,
+    /// Write `/nav/crossval` (the leave-one-out residual of every marker).
+    pub cross_validate: bool,
     /// 1σ uncertainty of a recorded marker pass time, s.
     pub pass_time_sigma_s: f64,
     pub force: bool,
@@ -79,6 +82,7 @@ impl Default for ProcessOptions {
             rate_hz: 10.0,
             fix_rate_hz: 1.0,
             diagnostics: false,
+            cross_validate: false,
             pass_time_sigma_s: 0.05,
             force: false,
             quiet: false,
@@ -96,6 +100,19 @@ pub struct ProcessSummary {
     pub markers_used: usize,
     pub markers_rejected: usize,
     pub warnings: usize,
+    /// Leave-one-out residuals by marker spacing class.
+    pub crossval: Vec<CrossValClass>,
+}
+
+/// Leave-one-out residuals of the markers in one spacing class (the spacing
+/// of a marker is the distance between its used neighbours, since the check
+/// leaves it out): the accuracy of the solution where there is no truth.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CrossValClass {
+    pub max_spacing_m: f64,
+    pub markers: usize,
+    pub horizontal_m: Percentiles,
+    pub vertical_m: Percentiles,
 }
 
 /// The basic alignment's result.
@@ -1564,6 +1581,20 @@ fn write_output(
         writer.write(&ch_markers, r.timestamp_ns, r)?;
     }
 
+    // Leave-one-out residuals (the backward filter's marker gate): survey
+    // minus the merged prediction of both filters without the marker.
+    let crossval = cross_validation(
+        bwd_done.map(|b| b.outcomes.as_slice()).unwrap_or(&[]),
+        &outcomes,
+        &pass_positions,
+    );
+    if opts.cross_validate {
+        let ch = writer.channel::<msg::MarkerResidual>("/nav/crossval")?;
+        for c in &crossval.residuals {
+            writer.write(&ch, c.timestamp_ns, c)?;
+        }
+    }
+
     // /nav/route: the route (decimated) and the survey points with their verdicts.
     let mut features = vec![format!(
         "{{\"type\":\"Feature\",\"properties\":{{\"name\":\"route\"}},\"geometry\":{{\"type\":\"LineString\",\"coordinates\":[{}]}}}}",
@@ -1639,6 +1670,10 @@ fn write_output(
     meta.insert("alignment".to_string(), serde_json::to_string(alignment)?);
     meta.insert("markers_used".to_string(), used_count.to_string());
     meta.insert("markers_rejected".to_string(), rejected_count.to_string());
+    meta.insert(
+        "crossval".to_string(),
+        serde_json::to_string(&crossval.classes)?,
+    );
     writer.write_metadata("pignav.processing", &meta)?;
     writer.finish()?;
     Ok(ProcessSummary {
@@ -1649,7 +1684,88 @@ fn write_output(
         markers_used: used_count,
         markers_rejected: rejected_count,
         warnings,
+        crossval: crossval.classes,
     })
+}
+
+struct CrossValidation {
+    residuals: Vec<msg::MarkerResidual>,
+    classes: Vec<CrossValClass>,
+}
+
+/// The leave-one-out residual of every marker the backward filter checked,
+/// and their 50/80/95 % by spacing class.
+fn cross_validation(
+    backward: &[MarkerOutcome],
+    all: &[&MarkerOutcome],
+    pass_positions: &BTreeMap<String, NavPoint>,
+) -> CrossValidation {
+    // Chainage of the passes some filter used.
+    let mut used: Vec<(f64, &str)> = all
+        .iter()
+        .filter(|o| o.accepted)
+        .filter_map(|o| {
+            pass_positions
+                .get(&o.id)
+                .map(|p| (p.distance_m, o.id.as_str()))
+        })
+        .collect();
+    used.sort_by(|a, b| a.0.total_cmp(&b.0));
+    used.dedup_by(|a, b| a.1 == b.1);
+    let mut residuals = Vec::new();
+    let mut per_class: Vec<(Vec<f64>, Vec<f64>)> =
+        vec![Default::default(); SPACING_CLASSES_M.len()];
+    for o in backward {
+        let (Some(l), Some(p)) = (&o.loo, pass_positions.get(&o.id)) else {
+            continue;
+        };
+        let d = p.distance_m;
+        let before = used.iter().rev().find(|(x, id)| *x < d && *id != o.id);
+        let after = used.iter().find(|(x, id)| *x > d && *id != o.id);
+        let spacing_m = match (before, after) {
+            (Some(a), Some(b)) => Some(b.0 - a.0),
+            _ => None,
+        };
+        let r = -l.residual_enu_m;
+        if let Some(c) = spacing_m.and_then(|s| SPACING_CLASSES_M.iter().position(|&b| s <= b)) {
+            per_class[c].0.push(r.x.hypot(r.y));
+            per_class[c].1.push(r.z.abs());
+        }
+        // 1σ of the residual: prediction and survey (as in /nav/markers).
+        let sigma = (l.prediction_cov_m2 + l.noise_cov_m2)
+            .diagonal()
+            .map(f64::sqrt);
+        residuals.push(msg::MarkerResidual {
+            timestamp_ns: o.t_ns,
+            marker_id: o.id.clone(),
+            kind: MarkerKind::Marker.as_str().into(),
+            pass_time_ns: o.t_ns,
+            residual_enu_m: Some(r.into()),
+            residual_sigma_enu_m: Some(sigma.into()),
+            used: o.accepted,
+            reason: format!(
+                "leave-one-out: survey minus the solution without this marker; NIS {:.1}{}",
+                l.nis,
+                spacing_m
+                    .map(|s| format!("; neighbours {s:.0} m apart"))
+                    .unwrap_or_default()
+            ),
+            distance_m: d,
+        });
+    }
+    residuals.sort_by_key(|r| r.timestamp_ns);
+    let classes = per_class
+        .into_iter()
+        .zip(SPACING_CLASSES_M)
+        .filter(|((h, _), _)| !h.is_empty())
+        .map(|((mut h, mut v), max_spacing_m)| CrossValClass {
+            max_spacing_m,
+            markers: h.len(),
+            horizontal_m: Percentiles::of(&mut h),
+            vertical_m: Percentiles::of(&mut v),
+        })
+        .collect();
+    CrossValidation { residuals, classes }
 }
 
 fn survey_path_name(_input: &Path, survey: &Survey) -> String {

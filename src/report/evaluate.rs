@@ -55,6 +55,18 @@ pub struct ClassReport {
     pub points: usize,
     pub horizontal_m: Percentiles,
     pub vertical_m: Percentiles,
+    /// The points in the middle third of their marker interval (by truth
+    /// chainage), where the forward and the backward filter are both
+    /// farthest from a marker: the smoother's gain shows there.
+    pub middle_third: Option<MiddleThird>,
+}
+
+/// Errors of the points in the middle third of their marker interval.
+#[derive(Clone, Debug, Serialize)]
+pub struct MiddleThird {
+    pub points: usize,
+    pub horizontal_m: Percentiles,
+    pub vertical_m: Percentiles,
 }
 
 /// Share of points inside their own reported 80 % bound (2-D ellipse
@@ -229,18 +241,24 @@ pub fn evaluate(
             (i < points.len()).then(|| (t, truth_distance[i]))
         })
         .collect();
-    let mut classes: Vec<(Vec<f64>, Vec<f64>)> = vec![Default::default(); SPACING_CLASSES_M.len()];
+    type Errors = (Vec<f64>, Vec<f64>);
+    let mut classes: Vec<(Errors, Errors)> = vec![Default::default(); SPACING_CLASSES_M.len()];
     let mut between = 0usize;
-    for p in &points {
+    for (i, p) in points.iter().enumerate() {
         let k = pass_distance.partition_point(|&(t, _)| t <= p.t_ns);
         if k == 0 || k == pass_distance.len() {
             continue;
         }
         let spacing_m = pass_distance[k].1 - pass_distance[k - 1].1;
         if let Some(c) = SPACING_CLASSES_M.iter().position(|&b| spacing_m <= b) {
-            classes[c].0.push(p.horizontal_m);
-            classes[c].1.push(p.vertical_m);
+            classes[c].0.0.push(p.horizontal_m);
+            classes[c].0.1.push(p.vertical_m);
             between += 1;
+            let along = (truth_distance[i] - pass_distance[k - 1].1) / spacing_m;
+            if (1.0 / 3.0..=2.0 / 3.0).contains(&along) {
+                classes[c].1.0.push(p.horizontal_m);
+                classes[c].1.1.push(p.vertical_m);
+            }
         }
     }
     let with_sigma: Vec<(bool, bool)> = points.iter().filter_map(|p| p.inside_80).collect();
@@ -264,13 +282,20 @@ pub fn evaluate(
         classes: classes
             .into_iter()
             .zip(SPACING_CLASSES_M)
-            .filter(|((h, _), _)| !h.is_empty())
-            .map(|((mut h, mut v), max_spacing_m)| ClassReport {
-                max_spacing_m,
-                points: h.len(),
-                horizontal_m: Percentiles::of(&mut h),
-                vertical_m: Percentiles::of(&mut v),
-            })
+            .filter(|(((h, _), _), _)| !h.is_empty())
+            .map(
+                |(((mut h, mut v), (mut mh, mut mv)), max_spacing_m)| ClassReport {
+                    max_spacing_m,
+                    points: h.len(),
+                    horizontal_m: Percentiles::of(&mut h),
+                    vertical_m: Percentiles::of(&mut v),
+                    middle_third: (!mh.is_empty()).then(|| MiddleThird {
+                        points: mh.len(),
+                        horizontal_m: Percentiles::of(&mut mh),
+                        vertical_m: Percentiles::of(&mut mv),
+                    }),
+                },
+            )
             .collect(),
         within_80_bound,
     })

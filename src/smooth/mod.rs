@@ -48,6 +48,8 @@ pub struct LeaveOneOut {
     pub residual_enu_m: Vector3<f64>,
     /// Covariance of the prediction (ENU, m²), without the fix's own noise.
     pub prediction_cov_m2: Matrix3<f64>,
+    /// The fix's own noise covariance (ENU, m²).
+    pub noise_cov_m2: Matrix3<f64>,
     /// Normalized residual squared against prediction + fix noise (3 dof).
     pub nis: f64,
 }
@@ -74,6 +76,7 @@ pub fn leave_one_out(
     Some(LeaveOneOut {
         residual_enu_m: e,
         prediction_cov_m2: p,
+        noise_cov_m2: *r,
         nis,
     })
 }
