@@ -87,13 +87,14 @@ fn smoothed_output_is_accurate_complete_and_deterministic() {
     assert!(sig.x > 0.0 && sig.z > 0.0);
     let e = evaluate(&out, &survey);
     // Free inertial drifts hundreds of metres on this fixture (README); aided and
-    // smoothed, with markers every ~300 m, the error stays at decimetres. Today's
-    // figures are H80 ≈ 0.75 m, V80 ≈ 0.13 m (the backward filter's known drift at
-    // stalls, issue 10 note); 1.5 m / 0.5 m guard against regressions beyond that.
+    // smoothed, with markers every ~300 m, the error is at the level of the markers'
+    // own survey error (0.10 m horizontal, 0.15 m vertical, 1σ): today H80 ≈ 0.12 m,
+    // V80 ≈ 0.09 m; 0.3 m / 0.3 m (about three survey sigmas) guard against
+    // regressions.
     let h80 = e["horizontal_m"]["p80"].as_f64().unwrap();
     let v80 = e["vertical_m"]["p80"].as_f64().unwrap();
     eprintln!("fixture H80 {h80:.3} m, V80 {v80:.3} m");
-    assert!(h80 < 1.5 && v80 < 0.5, "H80 {h80} V80 {v80}");
+    assert!(h80 < 0.3 && v80 < 0.3, "H80 {h80} V80 {v80}");
     // Byte-identical on a second run.
     let again = tmp.path().join("again.mcap");
     process(&survey, &again, &["--diagnostics"]);
@@ -101,7 +102,6 @@ fn smoothed_output_is_accurate_complete_and_deterministic() {
 }
 
 #[test]
-#[ignore = "known defect (issue 10 note): the backward filter drifts at stalls on this fixture, so the merge is worse than the forward filter alone"]
 fn the_smoother_beats_the_forward_filter_alone() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out.mcap");
@@ -123,7 +123,10 @@ fn the_smoother_beats_the_forward_filter_alone() {
         f["horizontal_m"]["p95"].as_f64().unwrap(),
         s["horizontal_m"]["p95"].as_f64().unwrap(),
     );
-    assert!(sh < fh, "smoothed H95 {sh} m vs forward {fh} m");
+    // The smoother uses the markers on both sides of every point, the forward
+    // filter only those behind it: on this fixture H95 0.13 m against 1.0 m
+    // today. Half is a margin the merge must keep.
+    assert!(sh < 0.5 * fh, "smoothed H95 {sh} m vs forward {fh} m");
 }
 
 /// Rewrites the fixture survey with `edit` applied to the marker `id`.
@@ -151,10 +154,11 @@ fn a_blunder_marker_is_rejected_and_does_not_corrupt_the_solution() {
     assert!(!m.used && m.reason.starts_with("gated"), "{m:?}");
     // Its residual shows the blunder (north, about 20 m).
     assert!((m.residual_enu_m.unwrap().y - 20.0).abs() < 2.0, "{m:?}");
-    // Rejected, the blunder leaves no 20 m trace: the error stays at the level of
-    // the clean run (H95 ≈ 1.3 m today, see the accuracy test above).
+    // Rejected, the blunder leaves no 20 m trace: the error stays near the level
+    // of the clean run (H95 ≈ 0.13 m today, see the accuracy test above; one
+    // marker fewer lengthens one interval, hence the margin to 0.5 m).
     let e = evaluate(&out, &bad);
-    assert!(e["horizontal_m"]["p95"].as_f64().unwrap() < 3.0, "{e}");
+    assert!(e["horizontal_m"]["p95"].as_f64().unwrap() < 0.5, "{e}");
     let events: Vec<String> = IndexedMessages::open(&out, &["/nav/events"], None, Order::Forward)
         .unwrap()
         .map(|m| {
@@ -190,4 +194,54 @@ fn control_markers_are_never_used_and_their_residuals_reported() {
     let out2 = tmp.path().join("odo.mcap");
     process(&s, &out2, &["--aiding", "odometer"]);
     assert!(residuals(&out2).iter().all(|r| !r.used));
+}
+
+#[test]
+fn cross_validation_checks_every_used_marker_without_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.mcap");
+    let survey = fixture("markers.csv");
+    process(&survey, &out, &["--cross-validate"]);
+    let cv: Vec<MarkerResidual> =
+        IndexedMessages::open(&out, &["/nav/crossval"], None, Order::Forward)
+            .unwrap()
+            .map(|m| m.unwrap().decode().unwrap())
+            .collect();
+    let used: Vec<String> = residuals(&out)
+        .into_iter()
+        .filter(|r| r.used)
+        .map(|r| r.marker_id)
+        .collect();
+    // Every marker the solution used is checked once, and only markers.
+    let mut ids: Vec<String> = cv.iter().map(|r| r.marker_id.clone()).collect();
+    ids.sort();
+    let mut want = used.clone();
+    want.sort();
+    assert_eq!(ids, want);
+    for r in &cv {
+        let e = r.residual_enu_m.unwrap();
+        let s = r.residual_sigma_enu_m.unwrap();
+        // Survey minus the solution without the marker: the survey error (0.1 m
+        // 1σ) plus the solution's error over twice the marker spacing (~600 m
+        // here): within 4σ of its own reported sigma on every axis, and that
+        // sigma is at least the survey's.
+        assert!(s.x >= 0.1 && s.y >= 0.1 && s.z >= 0.15, "{r:?}");
+        assert!(
+            e.x.abs() < 4.0 * s.x && e.y.abs() < 4.0 * s.y && e.z.abs() < 4.0 * s.z,
+            "{r:?}"
+        );
+        assert!(r.reason.starts_with("leave-one-out"), "{r:?}");
+    }
+    // The summary by spacing is in the processing metadata.
+    let meta = pignav::io::read_metadata(&out, "pignav.processing")
+        .unwrap()
+        .unwrap();
+    let classes: serde_json::Value = serde_json::from_str(&meta["crossval"]).unwrap();
+    let n: u64 = classes
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["markers"].as_u64().unwrap())
+        .sum();
+    assert!(n > 0 && n as usize <= cv.len(), "{classes}");
 }

@@ -37,7 +37,11 @@ pub struct FilterConfig {
     /// Covariance propagation period, s.
     pub cov_period_s: f64,
     /// Non-holonomic constraint noise: lateral and vertical body velocity, m/s
-    /// (the pig rides the pipe wall; welds and ovality jolt it by a few cm/s).
+    /// (the pig rides the pipe wall on its cups; welds and ovality jolt it by
+    /// a cm/s or so). Measured on six 20 km runs (500-6000 m spacing), with the
+    /// bend noise of the odometer at 5 % (process.rs): 0.03 ->
+    /// 0.015 took H80 0.117-0.258 -> 0.095-0.254 m and V80 0.07-0.16 ->
+    /// 0.05-0.15 m; 0.01 gave little more and an overconfident vertical.
     pub nhc_sigma_m_s: f64,
     /// Zero-velocity measurement noise while the tool stands still, m/s.
     pub zupt_sigma_m_s: f64,
@@ -50,7 +54,7 @@ impl Default for FilterConfig {
         Self {
             class: SensorClass::default(),
             cov_period_s: 0.1,
-            nhc_sigma_m_s: 0.03,
+            nhc_sigma_m_s: 0.015,
             zupt_sigma_m_s: 0.002,
             gate_chi2_3dof: 16.266,
         }

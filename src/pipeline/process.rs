@@ -532,15 +532,18 @@ struct Runner {
 
 /// Odometer noise grows with the turn rate: in bends the wheels roll paths
 /// that differ by ±κ·r and slip (issue: slips at induction bends), so within a
-/// bend the inertial solution is trusted over the wheels. 10 % of the path at
-/// a turn rate of 0.3 rad/s and above (an induction bend at 2 m/s).
+/// bend the inertial solution is trusted over the wheels. 5 % of the path at
+/// a turn rate of 0.3 rad/s and above (an induction bend at 2 m/s): a slip of
+/// up to 10 % on one wheel of three, which the bend tolerance of the wheel
+/// combiner keeps. (10 % cost 0-0.02 m of H80 on the six-run check that chose
+/// the non-holonomic noise.)
 fn odometer_bend_sigma(ds_m: f64, turn_rad: f64, window_s: f64) -> f64 {
     let rate = if window_s > 0.0 {
         turn_rad / window_s
     } else {
         0.0
     };
-    ds_m * 0.1 * (rate / 0.3).min(1.0)
+    ds_m * 0.05 * (rate / 0.3).min(1.0)
 }
 
 impl Runner {

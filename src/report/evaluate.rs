@@ -91,7 +91,12 @@ pub struct Evaluation {
     pub used_markers: usize,
     pub between_markers_points: usize,
     pub classes: Vec<ClassReport>,
+    /// Share of points inside their own 80 % bound, over the points between
+    /// used markers (the launch trap, where the tool rests on a surveyed
+    /// point, would flatter it).
     pub within_80_bound: Option<BoundShare>,
+    /// The same over all points.
+    pub within_80_bound_all: Option<BoundShare>,
 }
 
 /// One evaluated epoch.
@@ -244,6 +249,7 @@ pub fn evaluate(
     type Errors = (Vec<f64>, Vec<f64>);
     let mut classes: Vec<(Errors, Errors)> = vec![Default::default(); SPACING_CLASSES_M.len()];
     let mut between = 0usize;
+    let mut inside_between: Vec<(bool, bool)> = Vec::new();
     for (i, p) in points.iter().enumerate() {
         let k = pass_distance.partition_point(|&(t, _)| t <= p.t_ns);
         if k == 0 || k == pass_distance.len() {
@@ -254,6 +260,7 @@ pub fn evaluate(
             classes[c].0.0.push(p.horizontal_m);
             classes[c].0.1.push(p.vertical_m);
             between += 1;
+            inside_between.extend(p.inside_80);
             let along = (truth_distance[i] - pass_distance[k - 1].1) / spacing_m;
             if (1.0 / 3.0..=2.0 / 3.0).contains(&along) {
                 classes[c].1.0.push(p.horizontal_m);
@@ -261,12 +268,16 @@ pub fn evaluate(
             }
         }
     }
+    let share = |v: &[(bool, bool)]| {
+        (!v.is_empty()).then(|| BoundShare {
+            horizontal: v.iter().filter(|x| x.0).count() as f64 / v.len() as f64,
+            vertical: v.iter().filter(|x| x.1).count() as f64 / v.len() as f64,
+            points: v.len(),
+        })
+    };
     let with_sigma: Vec<(bool, bool)> = points.iter().filter_map(|p| p.inside_80).collect();
-    let within_80_bound = (!with_sigma.is_empty()).then(|| BoundShare {
-        horizontal: with_sigma.iter().filter(|x| x.0).count() as f64 / with_sigma.len() as f64,
-        vertical: with_sigma.iter().filter(|x| x.1).count() as f64 / with_sigma.len() as f64,
-        points: with_sigma.len(),
-    });
+    let within_80_bound = share(&inside_between);
+    let within_80_bound_all = share(&with_sigma);
     let mut h: Vec<f64> = points.iter().map(|p| p.horizontal_m).collect();
     let mut v: Vec<f64> = points.iter().map(|p| p.vertical_m).collect();
     Ok(Evaluation {
@@ -298,6 +309,7 @@ pub fn evaluate(
             )
             .collect(),
         within_80_bound,
+        within_80_bound_all,
     })
 }
 
@@ -366,16 +378,24 @@ impl Evaluation {
             "used markers: {}; points between used markers: {}; epochs outside truth: {}\n",
             self.used_markers, self.between_markers_points, self.points_outside_truth
         );
-        match &self.within_80_bound {
-            Some(b) => {
+        match (&self.within_80_bound, &self.within_80_bound_all) {
+            (b, Some(a)) => {
+                if let Some(b) = b {
+                    s += &format!(
+                        "inside own 80 % bound between used markers: horizontal {:.1} %, vertical {:.1} % (of {} points)\n",
+                        100.0 * b.horizontal,
+                        100.0 * b.vertical,
+                        b.points
+                    );
+                }
                 s += &format!(
-                    "inside own 80 % bound: horizontal {:.1} %, vertical {:.1} % (of {} points)\n",
-                    100.0 * b.horizontal,
-                    100.0 * b.vertical,
-                    b.points
+                    "inside own 80 % bound, all points: horizontal {:.1} %, vertical {:.1} % (of {} points)\n",
+                    100.0 * a.horizontal,
+                    100.0 * a.vertical,
+                    a.points
                 )
             }
-            None => s += "inside own 80 % bound: n/a (the solution reports no sigmas)\n",
+            _ => s += "inside own 80 % bound: n/a (the solution reports no sigmas)\n",
         }
         s
     }
