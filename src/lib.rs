@@ -9,6 +9,7 @@ pub mod cmd;
 pub mod earth;
 pub mod filter;
 pub mod ins;
+pub mod interrupt;
 pub mod io;
 pub mod markers;
 pub mod msg;

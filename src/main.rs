@@ -94,6 +94,17 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Rewrite a truncated or damaged MCAP whole: every complete, intact chunk, with a fresh summary.
+    Recover {
+        /// The damaged file (never modified).
+        input: PathBuf,
+        /// The repaired file.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Replace an existing output file.
+        #[arg(long)]
+        force: bool,
+    },
     /// Errors of a solution against simulator truth at 50/80/95 % and max.
     Evaluate {
         /// The solution MCAP (e.g. RUN.nav.mcap).
@@ -183,6 +194,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
+        Command::Recover {
+            input,
+            output,
+            force,
+        } => {
+            let r = pignav::io::recover(&input, &output, force)?;
+            for d in &r.damage {
+                eprintln!("pignav: warning: {}", d.describe(&input));
+            }
+            let lost = r.damage.iter().filter(|d| d.loses_data()).count();
+            eprintln!(
+                "recover: {} messages, {} channels, {} metadata, {} attachments -> {}; {}",
+                r.stats.messages,
+                r.stats.channels,
+                r.stats.metadata,
+                r.stats.attachments,
+                output.display(),
+                match (r.damage.len(), lost) {
+                    (0, _) => "the input was intact".to_string(),
+                    (_, 0) => "no data was lost".to_string(),
+                    (_, n) => format!("{n} damaged places, their data lost"),
+                }
+            );
+        }
         Command::Evaluate {
             solution,
             truth,
@@ -209,8 +244,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Err(e) = pignav::interrupt::install() {
+        eprintln!("pignav: warning: {e:#}");
+    }
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(_) if pignav::interrupt::pending() => {
+            eprintln!("pignav: {}", pignav::interrupt::Interrupted);
+            ExitCode::from(130)
+        }
         Err(e) => {
             eprintln!("pignav: error: {e:#}");
             ExitCode::from(1)

@@ -17,6 +17,7 @@
 
 pub mod copy;
 pub mod reader;
+pub mod scan;
 pub mod spill;
 pub mod writer;
 
@@ -30,9 +31,10 @@ use anyhow::Context as _;
 
 pub use copy::{CopyStats, copy_all, copy_all_with};
 pub use reader::{
-    AttachmentIndexInfo, IndexedMessages, McapReader, MetadataIndexInfo, Order, Summary,
+    AttachmentIndexInfo, ChunkInfo, IndexedMessages, McapReader, MetadataIndexInfo, Order, Summary,
     read_metadata, read_summary,
 };
+pub use scan::{Damage, RecoverReport, RecoveringReader, Scan, copy_recovering, recover, scan};
 pub use writer::{ChannelId, Compression, McapWriter, WriterOptions, ensure_distinct};
 
 /// An MCAP schema record.

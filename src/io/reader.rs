@@ -31,7 +31,7 @@ const SUMMARY_RECORD_LIMIT: usize = 256 << 20;
 /// Largest metadata record read through the metadata index.
 const METADATA_RECORD_LIMIT: u64 = 64 << 20;
 
-fn open_file(path: &Path) -> anyhow::Result<(File, u64)> {
+pub(crate) fn open_file(path: &Path) -> anyhow::Result<(File, u64)> {
     let file =
         File::open(path).with_context(|| format!("{}: cannot open the file", path.display()))?;
     let meta = file
@@ -104,15 +104,41 @@ impl Progress {
 /// Decoding state of the forward reader, kept apart from the `LinearReader`
 /// so a record borrowed from the reader's buffer can be handled.
 #[derive(Default)]
-struct StreamState {
+pub(crate) struct StreamState {
     schemas: HashMap<u16, Arc<SchemaInfo>>,
     channels: HashMap<u16, Arc<ChannelInfo>>,
     past_data_end: bool,
     progress: Progress,
 }
 
+/// The schema and channel tables of a [`StreamState`], to roll back a chunk.
+pub(crate) struct StreamSnapshot {
+    schemas: HashMap<u16, Arc<SchemaInfo>>,
+    channels: HashMap<u16, Arc<ChannelInfo>>,
+}
+
 impl StreamState {
-    fn handle(&mut self, opcode: u8, data: &[u8]) -> anyhow::Result<Option<Record>> {
+    pub(crate) fn snapshot(&self) -> StreamSnapshot {
+        StreamSnapshot {
+            schemas: self.schemas.clone(),
+            channels: self.channels.clone(),
+        }
+    }
+
+    pub(crate) fn restore(&mut self, s: StreamSnapshot) {
+        self.schemas = s.schemas;
+        self.channels = s.channels;
+    }
+
+    pub(crate) fn schemas(&self) -> impl Iterator<Item = &Arc<SchemaInfo>> {
+        self.schemas.values()
+    }
+
+    pub(crate) fn channels(&self) -> impl Iterator<Item = &Arc<ChannelInfo>> {
+        self.channels.values()
+    }
+
+    pub(crate) fn handle(&mut self, opcode: u8, data: &[u8]) -> anyhow::Result<Option<Record>> {
         if self.past_data_end {
             // The summary section only repeats what the data section had.
             return Ok(None);
@@ -313,6 +339,7 @@ impl McapReader {
         if self.done {
             return Ok(None);
         }
+        crate::interrupt::check()?;
         match self.next_record_inner() {
             Ok(r) => Ok(r),
             Err(e) => {
@@ -465,7 +492,33 @@ pub struct Summary {
     pub(crate) inner: mcap::Summary,
 }
 
+/// Where one chunk is and what time it covers (from the chunk index).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ChunkInfo {
+    pub offset: u64,
+    pub length: u64,
+    pub start_ns: u64,
+    pub end_ns: u64,
+}
+
 impl Summary {
+    /// The chunks of the index, in file order.
+    pub fn chunks(&self) -> Vec<ChunkInfo> {
+        let mut v: Vec<ChunkInfo> = self
+            .inner
+            .chunk_indexes
+            .iter()
+            .map(|c| ChunkInfo {
+                offset: c.chunk_start_offset,
+                length: c.chunk_length,
+                start_ns: c.message_start_time,
+                end_ns: c.message_end_time,
+            })
+            .collect();
+        v.sort_by_key(|c| c.offset);
+        v
+    }
+
     /// Channels with this topic (usually one).
     pub fn channels_on(&self, topic: &str) -> impl Iterator<Item = &Arc<ChannelInfo>> {
         self.channels.values().filter(move |c| c.topic == topic)
@@ -524,7 +577,7 @@ fn load_summary(path: &Path, file: &mut File, file_len: u64) -> anyhow::Result<m
     })
 }
 
-fn convert_summary(inner: mcap::Summary, file_len: u64) -> Summary {
+pub(crate) fn convert_summary(inner: mcap::Summary, file_len: u64) -> Summary {
     let schemas: BTreeMap<u16, Arc<SchemaInfo>> = inner
         .schemas
         .iter()
@@ -800,6 +853,7 @@ impl IndexedMessages {
                 self.path.display()
             );
         }
+        crate::interrupt::check()?;
         let r = self.next_inner();
         if r.is_err() {
             self.failed = true;

@@ -330,6 +330,7 @@ impl McapWriter {
         header_of: impl FnOnce(&mut ChannelEntry) -> MessageHeader,
         data: Option<&[u8]>,
     ) -> anyhow::Result<()> {
+        crate::interrupt::check()?;
         let Some(entry) = self.channels.get_mut(&ch.0) else {
             bail!(
                 "{}: channel id {} was never registered",

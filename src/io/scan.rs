@@ -1,0 +1,676 @@
+//! Reading damaged MCAP files: a forward walk over the top-level records
+//! that survives what [`super::McapReader`] stops at.
+//!
+//! * A file cut short (power lost while logging: no summary, no footer, the
+//!   last chunk half written) yields every complete chunk; the point where
+//!   the data ends is reported.
+//! * A chunk whose CRC does not match (or that does not decompress) is
+//!   skipped whole, with its time range reported; reading goes on with the
+//!   next record, found through the chunk's record length.
+//!
+//! [`scan`] runs the walk to the end and builds, in memory, the index the
+//! summary would have held: one entry per intact chunk (offsets and time
+//! range, so bounded by the number of chunks), the channels and schemas,
+//! message counts, and the metadata records. Indexed reading
+//! ([`super::IndexedMessages::open_with_summary`]) then works on a truncated
+//! file as on an intact one, and never touches a corrupt chunk.
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::fs::File;
+use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context as _, anyhow, bail};
+use mcap::records::{self, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+
+use super::reader::{RECORD_LENGTH_LIMIT, StreamState, open_file, read_summary};
+use super::{Record, Summary};
+
+/// One damaged place in a file.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Damage {
+    /// A chunk that was skipped: CRC mismatch, or its data does not
+    /// decompress or parse. Times from the chunk header.
+    CorruptChunk {
+        offset: u64,
+        length: u64,
+        start_ns: u64,
+        end_ns: u64,
+        reason: String,
+    },
+    /// The data section ends early at byte `offset` (no Data End record):
+    /// everything from there on is lost. `last_ns` is the log time of the
+    /// last message recovered.
+    Truncated {
+        offset: u64,
+        file_len: u64,
+        last_ns: Option<u64>,
+        reason: String,
+    },
+    /// All data is there but the summary or footer is missing or damaged
+    /// (nothing is lost; the file just cannot be read by index as it is).
+    NoSummary { reason: String },
+}
+
+impl Damage {
+    /// The log time the damage is reported at.
+    pub fn time_ns(&self) -> u64 {
+        match self {
+            Damage::CorruptChunk { start_ns, .. } => *start_ns,
+            Damage::Truncated { last_ns, .. } => last_ns.unwrap_or(0),
+            Damage::NoSummary { .. } => 0,
+        }
+    }
+
+    /// Whether data was lost.
+    pub fn loses_data(&self) -> bool {
+        !matches!(self, Damage::NoSummary { .. })
+    }
+
+    /// A sentence for the user, naming the file, bytes and times.
+    pub fn describe(&self, path: &Path) -> String {
+        let p = path.display();
+        match self {
+            Damage::CorruptChunk {
+                offset,
+                length,
+                start_ns,
+                end_ns,
+                reason,
+            } => format!(
+                "{p}: corrupt chunk at byte {offset} ({length} bytes) skipped: {reason}; \
+                 the messages from t={start_ns} ns to t={end_ns} ns in it are lost"
+            ),
+            Damage::Truncated {
+                offset,
+                file_len,
+                last_ns,
+                reason,
+            } => match last_ns {
+                Some(t) => format!(
+                    "{p}: the file is truncated at byte {offset} of {file_len} ({reason}): \
+                     data ends at t={t} ns; everything after it is lost"
+                ),
+                None => format!(
+                    "{p}: the file is truncated at byte {offset} of {file_len} ({reason}): \
+                     no complete chunk survives"
+                ),
+            },
+            Damage::NoSummary { reason } => {
+                format!("{p}: {reason}; all data is complete (read by a linear scan)")
+            }
+        }
+    }
+}
+
+/// Forward reading that skips corrupt chunks and stops cleanly where a
+/// truncated file ends. Yields the same records, in the same order, as
+/// [`super::McapReader`] does on an intact file.
+pub struct RecoveringReader {
+    path: PathBuf,
+    file: BufReader<File>,
+    file_len: u64,
+    /// Offset of the next top-level record.
+    pos: u64,
+    state: StreamState,
+    /// Records of the chunk being yielded (at most one chunk's worth).
+    pending: VecDeque<Record>,
+    body: Vec<u8>,
+    damage: Vec<Damage>,
+    chunk_indexes: Vec<records::ChunkIndex>,
+    metadata_indexes: Vec<records::MetadataIndex>,
+    channel_counts: BTreeMap<u16, u64>,
+    message_count: u64,
+    time_range: Option<(u64, u64)>,
+    attachments: u32,
+    /// Per channel: the latest log time seen, in file order.
+    last_time: HashMap<u16, u64>,
+    disorder: Vec<Disorder>,
+    disorder_count: u64,
+    data_end: bool,
+    done: bool,
+}
+
+/// A message whose log time is before one that precedes it in the file (on
+/// the same channel). Indexed reading yields it in time order.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Disorder {
+    pub topic: String,
+    pub log_time_ns: u64,
+    /// The latest log time before it in the file.
+    pub after_ns: u64,
+}
+
+/// At most this many out-of-order messages are listed.
+const DISORDER_LISTED: usize = 20;
+
+impl RecoveringReader {
+    /// Opens `path`; errors if it is not readable, not a regular file, empty
+    /// or does not start with the MCAP magic.
+    pub fn open(path: &Path) -> anyhow::Result<Self> {
+        let (mut file, file_len) = open_file(path)?;
+        let mut magic = [0u8; 8];
+        let mut got = 0;
+        while got < 8 {
+            let n = file
+                .read(&mut magic[got..])
+                .with_context(|| format!("{}: cannot read the file", path.display()))?;
+            if n == 0 {
+                break;
+            }
+            got += n;
+        }
+        if file_len == 0 {
+            bail!(
+                "{}: the file is empty (0 bytes), not an MCAP file",
+                path.display()
+            );
+        }
+        if got < 8 || magic != *mcap::MAGIC {
+            bail!(
+                "{}: not an MCAP file (no MCAP magic at the start; {file_len} bytes)",
+                path.display()
+            );
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            file: BufReader::with_capacity(1 << 16, file),
+            file_len,
+            pos: 8,
+            state: StreamState::default(),
+            pending: VecDeque::new(),
+            body: Vec::new(),
+            damage: Vec::new(),
+            chunk_indexes: Vec::new(),
+            metadata_indexes: Vec::new(),
+            channel_counts: BTreeMap::new(),
+            message_count: 0,
+            time_range: None,
+            attachments: 0,
+            last_time: HashMap::new(),
+            disorder: Vec::new(),
+            disorder_count: 0,
+            data_end: false,
+            done: false,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The damage found so far.
+    pub fn damage(&self) -> &[Damage] {
+        &self.damage
+    }
+
+    /// The next record of the data section, `None` at its end (or where a
+    /// truncated file ends). Errors only on I/O failure or an interrupt.
+    pub fn next_record(&mut self) -> anyhow::Result<Option<Record>> {
+        loop {
+            crate::interrupt::check()?;
+            if let Some(r) = self.pending.pop_front() {
+                self.count(&r);
+                return Ok(Some(r));
+            }
+            if self.done {
+                return Ok(None);
+            }
+            self.advance()?;
+        }
+    }
+
+    fn count(&mut self, r: &Record) {
+        match r {
+            Record::Message(m) => {
+                self.message_count += 1;
+                *self.channel_counts.entry(m.channel.id).or_insert(0) += 1;
+                let t = m.log_time_ns;
+                let last = self.last_time.entry(m.channel.id).or_insert(t);
+                if t < *last {
+                    self.disorder_count += 1;
+                    if self.disorder.len() < DISORDER_LISTED {
+                        self.disorder.push(Disorder {
+                            topic: m.channel.topic.clone(),
+                            log_time_ns: t,
+                            after_ns: *last,
+                        });
+                    }
+                } else {
+                    *last = t;
+                }
+                self.time_range = Some(match self.time_range {
+                    None => (t, t),
+                    Some((a, b)) => (a.min(t), b.max(t)),
+                });
+            }
+            Record::Attachment { .. } => self.attachments += 1,
+            _ => {}
+        }
+    }
+
+    fn truncated(&mut self, reason: String) {
+        self.damage.push(Damage::Truncated {
+            offset: self.pos,
+            file_len: self.file_len,
+            last_ns: self.time_range.map(|r| r.1),
+            reason,
+        });
+        self.done = true;
+    }
+
+    fn no_summary(&mut self, reason: String) {
+        self.damage.push(Damage::NoSummary { reason });
+        self.done = true;
+    }
+
+    /// Reads one top-level record and queues what it yields.
+    fn advance(&mut self) -> anyhow::Result<()> {
+        let ctx = |pos: u64| format!("{}: read error at byte {pos}", self.path.display());
+        let remaining = self.file_len - self.pos;
+        if remaining == 0 {
+            if self.data_end {
+                self.no_summary("the file ends after the data section, without a footer".into());
+            } else {
+                self.truncated(
+                    "it ends after a complete record, without a summary or footer".into(),
+                );
+            }
+            return Ok(());
+        }
+        if remaining < 9 {
+            let what = "it ends inside a record header";
+            if self.data_end {
+                self.no_summary(format!("the summary section is cut short ({what})"));
+            } else {
+                self.truncated(what.into());
+            }
+            return Ok(());
+        }
+        let mut head = [0u8; 9];
+        self.file
+            .read_exact(&mut head)
+            .with_context(|| ctx(self.pos))?;
+        let opcode = head[0];
+        let mut len8 = [0u8; 8];
+        len8.copy_from_slice(&head[1..]);
+        let len = u64::from_le_bytes(len8);
+        if len > remaining - 9 {
+            let what = format!(
+                "a record (opcode {opcode:#04x}) declares {len} bytes, only {} remain",
+                remaining - 9
+            );
+            if self.data_end {
+                self.no_summary(format!("the summary section is cut short ({what})"));
+            } else {
+                self.truncated(what);
+            }
+            return Ok(());
+        }
+        let record_start = self.pos;
+        if self.data_end && opcode != op::FOOTER {
+            // Summary section: everything in it repeats the data section.
+            self.file
+                .seek_relative(len as i64)
+                .with_context(|| ctx(self.pos))?;
+            self.pos += 9 + len;
+            return Ok(());
+        }
+        if len as usize > RECORD_LENGTH_LIMIT {
+            self.truncated(format!(
+                "a record (opcode {opcode:#04x}) declares {len} bytes, over the {} MiB limit: \
+                 the rest of the file is not readable",
+                RECORD_LENGTH_LIMIT >> 20
+            ));
+            return Ok(());
+        }
+        self.body.clear();
+        self.body.resize(len as usize, 0);
+        self.file
+            .read_exact(&mut self.body)
+            .with_context(|| ctx(self.pos))?;
+        self.pos += 9 + len;
+        match opcode {
+            op::CHUNK => self.chunk(record_start, len),
+            op::DATA_END => {
+                self.data_end = true;
+                Ok(())
+            }
+            op::FOOTER => {
+                let mut magic = [0u8; 8];
+                let tail = self.file_len - self.pos;
+                if tail != 8 || self.file.read_exact(&mut magic).is_err() || magic != *mcap::MAGIC {
+                    self.no_summary("the end magic after the footer is missing or wrong".into());
+                } else if !self.data_end {
+                    self.truncated("a footer without a Data End record before it".into());
+                } else {
+                    self.done = true;
+                }
+                self.done = true;
+                Ok(())
+            }
+            _ => {
+                if opcode == op::METADATA {
+                    let body = std::mem::take(&mut self.body);
+                    let r = self.state.handle(opcode, &body);
+                    self.body = body;
+                    match r {
+                        Ok(Some(rec @ Record::Metadata { .. })) => {
+                            if let Record::Metadata { name, .. } = &rec {
+                                self.metadata_indexes.push(records::MetadataIndex {
+                                    offset: record_start,
+                                    length: 9 + len,
+                                    name: name.clone(),
+                                });
+                            }
+                            self.pending.push_back(rec);
+                        }
+                        Ok(_) => {}
+                        Err(e) => self.skip_record(record_start, len, opcode, &e),
+                    }
+                    return Ok(());
+                }
+                let body = std::mem::take(&mut self.body);
+                let r = self.state.handle(opcode, &body);
+                self.body = body;
+                match r {
+                    Ok(Some(rec)) => self.pending.push_back(rec),
+                    Ok(None) => {}
+                    Err(e) => self.skip_record(record_start, len, opcode, &e),
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// A malformed top-level record outside chunks: reported as damage of
+    /// no known time range, and skipped.
+    fn skip_record(&mut self, offset: u64, len: u64, opcode: u8, e: &anyhow::Error) {
+        let t = self.time_range.map_or(0, |r| r.1);
+        self.damage.push(Damage::CorruptChunk {
+            offset,
+            length: 9 + len,
+            start_ns: t,
+            end_ns: t,
+            reason: format!("malformed record (opcode {opcode:#04x}): {e:#}"),
+        });
+    }
+
+    /// Decompresses and checks one chunk; queues its records or reports it.
+    fn chunk(&mut self, offset: u64, len: u64) -> anyhow::Result<()> {
+        let header = match mcap::parse_record(op::CHUNK, &self.body) {
+            Ok(records::Record::Chunk { header, .. }) => header,
+            Ok(_) => unreachable!("a chunk opcode parses as a chunk"),
+            Err(e) => {
+                let t = self.time_range.map_or(0, |r| r.1);
+                self.damage.push(Damage::CorruptChunk {
+                    offset,
+                    length: 9 + len,
+                    start_ns: t,
+                    end_ns: t,
+                    reason: format!("its header does not parse: {e}"),
+                });
+                return Ok(());
+            }
+        };
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_skip_start_magic(true)
+                .with_skip_end_magic(true)
+                .with_prevalidate_chunk_crcs(true)
+                .with_record_length_limit(RECORD_LENGTH_LIMIT),
+        );
+        // The whole record: opcode, length, body.
+        let mut fed = 0usize;
+        let total = 9 + self.body.len();
+        let mut records = Vec::new();
+        // Schemas and channels of a chunk that turns out corrupt must not stay.
+        let saved = self.state.snapshot();
+        let failure: Option<String> = loop {
+            let Some(event) = reader.next_event() else {
+                break None;
+            };
+            match event {
+                Ok(LinearReadEvent::ReadRequest(n)) => {
+                    let n = n.min(total - fed);
+                    let buf = reader.insert(n);
+                    for (i, b) in buf.iter_mut().enumerate() {
+                        let k = fed + i;
+                        *b = if k == 0 {
+                            op::CHUNK
+                        } else if k < 9 {
+                            (len.to_le_bytes())[k - 1]
+                        } else {
+                            self.body[k - 9]
+                        };
+                    }
+                    reader.notify_read(n);
+                    fed += n;
+                }
+                Ok(LinearReadEvent::Record { opcode, data }) => {
+                    match self.state.handle(opcode, data) {
+                        Ok(Some(r)) => records.push(r),
+                        Ok(None) => {}
+                        Err(e) => break Some(format!("a record in it is malformed: {e:#}")),
+                    }
+                }
+                Err(mcap::McapError::BadChunkCrc { saved, calculated }) => {
+                    break Some(format!(
+                        "CRC mismatch (stored {saved:#010x}, computed {calculated:#010x})"
+                    ));
+                }
+                Err(e) => break Some(format!("{e}")),
+            }
+        };
+        match failure {
+            Some(reason) => {
+                self.state.restore(saved);
+                self.damage.push(Damage::CorruptChunk {
+                    offset,
+                    length: 9 + len,
+                    start_ns: header.message_start_time,
+                    end_ns: header.message_end_time,
+                    reason,
+                });
+            }
+            None => {
+                let data_offset = 9 + 8 + 8 + 8 + 4 + 4 + header.compression.len() as u64 + 8;
+                self.chunk_indexes.push(records::ChunkIndex {
+                    message_start_time: header.message_start_time,
+                    message_end_time: header.message_end_time,
+                    chunk_start_offset: offset,
+                    chunk_length: 9 + len,
+                    message_index_offsets: BTreeMap::new(),
+                    message_index_length: 0,
+                    compression: header.compression.clone(),
+                    compressed_size: (9 + len).saturating_sub(data_offset),
+                    uncompressed_size: header.uncompressed_size,
+                });
+                self.pending.extend(records);
+            }
+        }
+        Ok(())
+    }
+
+    /// The index of what was read (call after `next_record` returned `None`).
+    fn into_scan(self) -> Scan {
+        let schemas: HashMap<u16, Arc<mcap::Schema<'static>>> = self
+            .state
+            .schemas()
+            .map(|s| {
+                (
+                    s.id,
+                    Arc::new(mcap::Schema {
+                        id: s.id,
+                        name: s.name.clone(),
+                        encoding: s.encoding.clone(),
+                        data: std::borrow::Cow::Owned(s.data.to_vec()),
+                    }),
+                )
+            })
+            .collect();
+        let channels = self
+            .state
+            .channels()
+            .map(|c| {
+                (
+                    c.id,
+                    Arc::new(mcap::Channel {
+                        id: c.id,
+                        topic: c.topic.clone(),
+                        schema: c.schema.as_ref().and_then(|s| schemas.get(&s.id).cloned()),
+                        message_encoding: c.message_encoding.clone(),
+                        metadata: c.metadata.clone(),
+                    }),
+                )
+            })
+            .collect::<HashMap<_, _>>();
+        let (start, end) = self.time_range.unwrap_or((0, 0));
+        let inner = mcap::Summary {
+            stats: Some(records::Statistics {
+                message_count: self.message_count,
+                schema_count: schemas.len() as u16,
+                channel_count: channels.len() as u32,
+                attachment_count: self.attachments,
+                metadata_count: self.metadata_indexes.len() as u32,
+                chunk_count: self.chunk_indexes.len() as u32,
+                message_start_time: start,
+                message_end_time: end,
+                channel_message_counts: self.channel_counts,
+            }),
+            channels,
+            schemas,
+            chunk_indexes: self.chunk_indexes,
+            attachment_indexes: vec![],
+            metadata_indexes: self.metadata_indexes,
+        };
+        Scan {
+            summary: super::reader::convert_summary(inner, self.file_len),
+            damage: self.damage,
+            disorder: self.disorder,
+            disorder_count: self.disorder_count,
+        }
+    }
+}
+
+/// The result of [`scan`]: an index good for indexed reading, and the damage.
+#[derive(Clone, Debug)]
+pub struct Scan {
+    /// The file's own summary when the file is intact, else one built from
+    /// the intact chunks.
+    pub summary: Summary,
+    pub damage: Vec<Damage>,
+    /// Messages out of time order in the file (the first few).
+    pub disorder: Vec<Disorder>,
+    /// How many messages are out of order in all.
+    pub disorder_count: u64,
+}
+
+impl Scan {
+    /// Whether any data was lost (truncation or a corrupt chunk).
+    pub fn lost_data(&self) -> bool {
+        self.damage.iter().any(Damage::loses_data)
+    }
+}
+
+/// Walks the whole file once (decompressing and checking every chunk) and
+/// returns an index of its intact chunks and what is damaged. Errors only
+/// when the file is unreadable, empty or not MCAP.
+pub fn scan(path: &Path) -> anyhow::Result<Scan> {
+    let mut r = RecoveringReader::open(path)?;
+    while r.next_record()?.is_some() {}
+    if r.damage.is_empty() {
+        // Intact: the file's own summary has the message indexes, so topic
+        // filters skip chunks. Fall back to the built one if it will not load.
+        if let Ok(summary) = read_summary(path) {
+            return Ok(Scan {
+                summary,
+                damage: vec![],
+                disorder: r.disorder,
+                disorder_count: r.disorder_count,
+            });
+        }
+    }
+    Ok(r.into_scan())
+}
+
+/// What [`recover`] wrote.
+#[derive(Clone, Debug)]
+pub struct RecoverReport {
+    pub stats: super::CopyStats,
+    pub damage: Vec<Damage>,
+}
+
+/// Rewrites `input` whole into `output` (temp file + rename): every complete,
+/// intact chunk, every metadata record and attachment, with a fresh summary.
+pub fn recover(input: &Path, output: &Path, force: bool) -> anyhow::Result<RecoverReport> {
+    super::ensure_distinct(input, output)?;
+    if output.exists() && !force {
+        bail!("{} exists; pass --force to replace it", output.display());
+    }
+    let mut reader = RecoveringReader::open(input)?;
+    let mut writer = super::McapWriter::create(output)?;
+    let mut stats = super::CopyStats::default();
+    let src = input.display().to_string();
+    while let Some(rec) = reader.next_record()? {
+        stats.copy_record(&mut writer, rec, &src)?;
+    }
+    writer.finish()?;
+    Ok(RecoverReport {
+        stats,
+        damage: reader.damage,
+    })
+}
+
+/// Like [`super::copy_all`], but over a damaged input: corrupt chunks are
+/// skipped and a truncated file is copied up to its end. Returns the damage.
+pub fn copy_recovering(
+    input: &Path,
+    out: &mut super::McapWriter,
+) -> anyhow::Result<(super::CopyStats, Vec<Damage>)> {
+    let mut reader = RecoveringReader::open(input)?;
+    let mut stats = super::CopyStats::default();
+    let src = input.display().to_string();
+    while let Some(rec) = reader.next_record()? {
+        stats.copy_record(out, rec, &src)?;
+    }
+    Ok((stats, reader.damage))
+}
+
+/// The first metadata record named `name`, from a scan's index.
+pub fn metadata_of(
+    path: &Path,
+    summary: &Summary,
+    name: &str,
+) -> anyhow::Result<Option<BTreeMap<String, String>>> {
+    let Some(index) = summary.metadata_indexes.iter().find(|m| m.name == name) else {
+        return Ok(None);
+    };
+    let (mut file, file_len) = open_file(path)?;
+    if index.length < 9
+        || index.length > 64 << 20
+        || index
+            .offset
+            .checked_add(index.length)
+            .is_none_or(|e| e > file_len)
+    {
+        return Err(anyhow!(
+            "{}: metadata {name:?}: the index points outside the file",
+            path.display()
+        ));
+    }
+    let mut buf = vec![0u8; index.length as usize];
+    file.seek(SeekFrom::Start(index.offset))?;
+    file.read_exact(&mut buf)
+        .with_context(|| format!("{}: metadata {name:?}", path.display()))?;
+    match mcap::parse_record(op::METADATA, &buf[9..]) {
+        Ok(records::Record::Metadata(m)) if m.name == name => Ok(Some(m.metadata)),
+        _ => Err(anyhow!(
+            "{}: the record at byte {} is not metadata {name:?}",
+            path.display(),
+            index.offset
+        )),
+    }
+}
