@@ -13,3 +13,4 @@ pub use graph::{DownstreamGone, Emitter, Graph, Packet, Port, Sink, Source, Stag
 
 pub mod mcap_stages;
 pub mod process;
+pub mod validate;

@@ -26,11 +26,10 @@ use crate::filter::ekf::{Direction, Ekf, FilterConfig};
 use crate::filter::model::{SensorClass, initial_variances};
 use crate::ins::{ImuIncrement, NavState};
 use crate::io::spill::{Spill, SpillReader, SpillWriter};
-use crate::io::{
-    IndexedMessages, McapWriter, Order, copy_all, ensure_distinct, read_metadata, read_summary,
-};
+use crate::io::{IndexedMessages, McapWriter, Order, Summary, ensure_distinct};
 use crate::markers::{MarkerKind, Survey, SurveyMarker};
 use crate::msg;
+use crate::pipeline::validate::{CheckConfig, Checked, NavCheck};
 use crate::progress::Progress;
 
 /// Which corrections the solution uses (contract §5).
@@ -129,90 +128,43 @@ enum Input {
 
 const BATCH: usize = 1024;
 
-/// Reads `/imu`, `/odometer` and `/marker_pass` in log-time order (or reverse) and decodes them.
+/// Reads `/imu`, `/odometer` and `/marker_pass` in log-time order (or reverse),
+/// decodes and checks them (`validate`: faulty samples are excluded here; the
+/// forward check of `read_input_index` reported them).
 struct InputSource {
     messages: IndexedMessages,
-    path: PathBuf,
-    reverse: bool,
-    last_imu_ns: Option<u64>,
+    check: NavCheck,
 }
 
 impl Source for InputSource {
     type Out = Vec<Input>;
     fn produce(&mut self, out: &mut Emitter<Vec<Input>>) -> Result<bool> {
         let mut batch = Vec::with_capacity(BATCH);
+        let mut more = true;
         while batch.len() < BATCH {
             let Some(m) = self.messages.next_message()? else {
+                more = false;
                 break;
             };
-            let at = || {
-                format!(
-                    "{}: topic {} at t={} ns",
-                    self.path.display(),
-                    m.channel.topic,
-                    m.log_time_ns
-                )
-            };
-            match m.channel.topic.as_str() {
-                "/imu" => {
-                    let s: msg::ImuSample = m.decode()?;
-                    let (Some(a), Some(v)) = (&s.delta_angle, &s.delta_velocity) else {
-                        bail!("{}: delta_angle or delta_velocity missing", at());
-                    };
-                    if s.interval_ns == 0 {
-                        bail!("{}: interval_ns is 0", at());
-                    }
-                    if let Some(prev) = self.last_imu_ns {
-                        let ordered = if self.reverse {
-                            s.timestamp_ns < prev
-                        } else {
-                            s.timestamp_ns > prev
-                        };
-                        if !ordered {
-                            bail!(
-                                "{}: timestamp not after the previous sample ({prev} ns)",
-                                at()
-                            );
-                        }
-                    }
-                    self.last_imu_ns = Some(s.timestamp_ns);
-                    let inc = ImuIncrement {
-                        t_ns: s.timestamp_ns,
-                        dt_s: s.interval_ns as f64 * 1e-9,
-                        dtheta_rad: a.into(),
-                        dv_m_s: v.into(),
-                    };
-                    if !(inc
-                        .dtheta_rad
-                        .iter()
-                        .chain(inc.dv_m_s.iter())
-                        .all(|x| x.is_finite()))
-                    {
-                        bail!("{}: non-finite increment", at());
-                    }
-                    batch.push(Input::Imu(inc));
+            match self.check.check(&m) {
+                Some(Checked::Imu {
+                    t_ns,
+                    dt_s,
+                    dtheta_rad,
+                    dv_m_s,
+                }) => batch.push(Input::Imu(ImuIncrement {
+                    t_ns,
+                    dt_s,
+                    dtheta_rad,
+                    dv_m_s,
+                })),
+                Some(Checked::Odometer { t_ns, ticks }) => {
+                    batch.push(Input::Odometer { t_ns, ticks })
                 }
-                "/odometer" => {
-                    let s: msg::OdometerSample = m.decode()?;
-                    if s.ticks.is_empty() {
-                        bail!("{}: no wheel ticks", at());
-                    }
-                    batch.push(Input::Odometer {
-                        t_ns: s.timestamp_ns,
-                        ticks: s.ticks,
-                    });
-                }
-                "/marker_pass" => {
-                    let p: msg::MarkerPass = m.decode()?;
-                    batch.push(Input::Pass {
-                        t_ns: p.timestamp_ns,
-                        id: p.marker_id,
-                    });
-                }
-                _ => {}
+                Some(Checked::Pass { t_ns, id }) => batch.push(Input::Pass { t_ns, id }),
+                None => {}
             }
         }
-        let more = batch.len() == BATCH;
         if !batch.is_empty() {
             out.emit(batch)?;
         }
@@ -1085,7 +1037,24 @@ pub fn process(
         bail!("{} exists; pass --force to replace it", output.display());
     }
     let survey = Survey::read_path(survey_path)?;
-    let summary = read_summary(input)?;
+    let mut index = read_input_index(input, opts.quiet)?;
+    if opts.aiding == Aiding::Full
+        && index
+            .summary
+            .message_count_by_topic
+            .get("/marker_pass")
+            .is_none_or(|&n| n == 0)
+    {
+        let text = format!(
+            "{}: topic /marker_pass has no messages: the solution uses the odometer only (no marker corrections)",
+            input.display()
+        );
+        eprintln!("pignav: warning: {text}");
+        index
+            .events
+            .push(Event::warn(index.summary.message_start_time_ns, text));
+    }
+    let summary = &index.summary;
     let point = |kind: MarkerKind| -> Result<Geodetic> {
         let m = survey.of_kind(kind).next().with_context(|| {
             format!(
@@ -1113,7 +1082,7 @@ pub fn process(
             bail!("{}: topic {topic} has no messages", input.display());
         }
     }
-    let run_meta = read_metadata(input, "pignav.run")?.unwrap_or_default();
+    let run_meta = crate::io::scan::metadata_of(input, summary, "pignav.run")?.unwrap_or_default();
     let meters_per_tick: f64 = match run_meta.get("odometer.meters_per_tick") {
         Some(s) => s
             .parse()
@@ -1157,7 +1126,7 @@ pub fn process(
     };
     let span = (t_first, t_last);
     let (fwd_spill, alignment, fwd_done) = run_pass::<_, FWD>(
-        input, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts.quiet,
+        input, &index, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts.quiet,
     )?;
     let alignment = alignment.context("navigation never started")?;
     let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
@@ -1204,7 +1173,7 @@ pub fn process(
         let end_ns = f.state.t_ns;
         let range = Some((t_start, end_ns + 1));
         let (m, _, done) = run_pass::<_, MERGED>(
-            input, stage, "backward", &out_dir, "merged", range, true, span, opts.quiet,
+            input, &index, stage, "backward", &out_dir, "merged", range, true, span, opts.quiet,
         )?;
         (Some(m), done)
     };
@@ -1212,6 +1181,8 @@ pub fn process(
     // Pass 3: the output file.
     write_output(
         input,
+        summary,
+        &index.events,
         &output,
         opts,
         &survey,
@@ -1225,11 +1196,90 @@ pub fn process(
     )
 }
 
+/// Reads the input's index: its own summary when intact, else one built by a
+/// linear scan of the intact chunks (a truncated file, a corrupt chunk). Each
+/// damage becomes a warning event (and a line on stderr) naming the file,
+/// bytes and times.
+fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
+    let scan = crate::io::scan(input)?;
+    let mut events = Vec::new();
+    for d in &scan.damage {
+        let text = d.describe(input);
+        if !quiet || d.loses_data() {
+            eprintln!("pignav: warning: {text}");
+        }
+        events.push(Event::warn(d.time_ns(), text));
+    }
+    for d in &scan.disorder {
+        events.push(Event::warn(
+            d.log_time_ns,
+            format!(
+                "{}: topic {} at t={} ns: out of time order in the file (after t={} ns); read in time order",
+                input.display(),
+                d.topic,
+                d.log_time_ns,
+                d.after_ns
+            ),
+        ));
+    }
+    if scan.disorder_count > scan.disorder.len() as u64 {
+        events.push(Event::warn(
+            scan.summary.message_end_time_ns,
+            format!(
+                "{}: {} messages in all are out of time order in the file; read in time order",
+                input.display(),
+                scan.disorder_count
+            ),
+        ));
+    }
+    let summary = scan.summary;
+    let meta = crate::io::scan::metadata_of(input, &summary, "pignav.run")?.unwrap_or_default();
+    let check = CheckConfig::from_run_metadata(&meta);
+    // The forward check of every navigation input, for its notes.
+    let mut nav_check = NavCheck::new(check, false);
+    for m in IndexedMessages::open_with_summary(
+        input,
+        &summary,
+        &["/imu", "/odometer", "/marker_pass"],
+        None,
+        Order::Forward,
+    )? {
+        nav_check.check(&m?);
+    }
+    let notes = nav_check.finish();
+    if !notes.is_empty() {
+        eprintln!(
+            "pignav: warning: {}: {} input faults excluded or repaired (listed in /nav/events), the first: {}",
+            input.display(),
+            notes.len(),
+            notes[0].1
+        );
+    }
+    events.extend(
+        notes
+            .into_iter()
+            .map(|(t, text)| Event::warn(t, format!("{}: {text}", input.display()))),
+    );
+    Ok(InputIndex {
+        summary,
+        events,
+        check,
+    })
+}
+
+/// The input's index, its damage and fault warnings, and the check settings.
+struct InputIndex {
+    summary: Summary,
+    events: Vec<Event>,
+    check: CheckConfig,
+}
+
 /// One pass: read the navigation topics (forward, or in reverse over `range`),
 /// run `stage`, spill its records; returns the spill and the pass's results.
 #[allow(clippy::too_many_arguments)]
 fn run_pass<S, const W: usize>(
     input: &Path,
+    index: &InputIndex,
     stage: S,
     label: &str,
     out_dir: &Path,
@@ -1249,15 +1299,14 @@ where
     };
     let mut g = Graph::new(16);
     let src = InputSource {
-        messages: IndexedMessages::open(
+        messages: IndexedMessages::open_with_summary(
             input,
+            &index.summary,
             &["/imu", "/odometer", "/marker_pass"],
             range,
             order,
         )?,
-        path: input.to_path_buf(),
-        reverse,
-        last_imu_ns: None,
+        check: NavCheck::new(index.check, reverse),
     };
     let port = g.source("read", src);
     let port = g.stage(label, port, stage);
@@ -1289,6 +1338,8 @@ fn alignment_start(spill: &Spill<FWD>) -> Result<u64> {
 #[allow(clippy::too_many_arguments)]
 fn write_output(
     input: &Path,
+    summary: &Summary,
+    input_events: &[Event],
     output: &Path,
     opts: &ProcessOptions,
     survey: &Survey,
@@ -1301,7 +1352,7 @@ fn write_output(
     t_end_ns: u64,
 ) -> Result<ProcessSummary> {
     let mut writer = McapWriter::create(output)?;
-    copy_all(input, &mut writer)?;
+    crate::io::copy_recovering(input, &mut writer)?;
     let ch_smoothed = writer.channel::<msg::NavState>("/nav/smoothed")?;
     let ch_fix = writer.channel::<LocationFix>("/nav/fix")?;
     let ch_pose = writer.channel::<PoseInFrame>("/nav/pose")?;
@@ -1319,7 +1370,10 @@ fn write_output(
     let mut passes: BTreeMap<String, u64> = BTreeMap::new();
     // Wheel exclusions are the same episodes in both passes: report the forward ones.
     let mut events: Vec<Event> = fwd_done.events.clone();
-    for m in IndexedMessages::open(input, &["/marker_pass"], None, Order::Forward)? {
+    events.extend_from_slice(input_events);
+    for m in
+        IndexedMessages::open_with_summary(input, summary, &["/marker_pass"], None, Order::Forward)?
+    {
         let p: msg::MarkerPass = m?.decode()?;
         if survey.get(&p.marker_id).is_none() {
             events.push(Event::warn(
