@@ -50,3 +50,73 @@ pub fn small_run() -> &'static Path {
     })
     .1
 }
+
+/// Fault injection: rewrites `src` into `dst` through the crate's own reader
+/// and writer, passing every message through `f` (return none to drop it,
+/// several to add some). Schemas, channels, metadata and attachments are
+/// copied unchanged; the output is a valid, intact MCAP.
+pub fn rewrite(
+    src: &Path,
+    dst: &Path,
+    mut f: impl FnMut(pignav::io::RawMessage) -> Vec<pignav::io::RawMessage>,
+) {
+    use pignav::io::{CopyStats, McapReader, McapWriter, Record};
+    let mut r = McapReader::open(src).unwrap();
+    let mut w = McapWriter::create(dst).unwrap();
+    let mut stats = CopyStats::default();
+    while let Some(rec) = r.next_record().unwrap() {
+        match rec {
+            Record::Message(m) => {
+                for m in f(m) {
+                    stats
+                        .copy_record(&mut w, Record::Message(m), "fault")
+                        .unwrap();
+                }
+            }
+            other => stats.copy_record(&mut w, other, "fault").unwrap(),
+        }
+    }
+    w.finish().unwrap();
+}
+
+/// Rewrites only the `/imu` samples through `f` (decoded and re-encoded).
+pub fn rewrite_imu(src: &Path, dst: &Path, mut f: impl FnMut(&mut pignav::msg::ImuSample) -> bool) {
+    use prost::Message as _;
+    rewrite(src, dst, |mut m| {
+        if m.channel.topic != "/imu" {
+            return vec![m];
+        }
+        let mut s: pignav::msg::ImuSample = m.decode().unwrap();
+        if !f(&mut s) {
+            return vec![];
+        }
+        m.log_time_ns = s.timestamp_ns;
+        m.publish_time_ns = s.timestamp_ns;
+        m.data = s.encode_to_vec();
+        vec![m]
+    });
+}
+
+/// Rewrites only the `/odometer` samples through `f`.
+pub fn rewrite_odometer(
+    src: &Path,
+    dst: &Path,
+    mut f: impl FnMut(&mut pignav::msg::OdometerSample),
+) {
+    use prost::Message as _;
+    rewrite(src, dst, |mut m| {
+        if m.channel.topic != "/odometer" {
+            return vec![m];
+        }
+        let mut s: pignav::msg::OdometerSample = m.decode().unwrap();
+        f(&mut s);
+        m.data = s.encode_to_vec();
+        vec![m]
+    });
+}
+
+/// A copy of `src` cut after `len` bytes (power lost while logging).
+pub fn truncate(src: &Path, dst: &Path, len: u64) {
+    let data = std::fs::read(src).unwrap();
+    std::fs::write(dst, &data[..len as usize]).unwrap();
+}

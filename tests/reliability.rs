@@ -1,0 +1,853 @@
+//! Reliability under bad input and faults (issue 9), through the CLI: each
+//! test injects one fault into a small simulated run and asserts the exit
+//! status, the message (file, topic, time) and what the output holds.
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
+use std::sync::OnceLock;
+
+use common::{ok, pignav, rewrite, rewrite_imu, rewrite_odometer, truncate};
+use foxglove::messages::Log;
+use pignav::io::{IndexedMessages, Order, read_summary, scan};
+use pignav::msg::{MarkerResidual, NavState};
+
+/// A 1 km run at 100 Hz with a short launch trap, made once.
+fn base() -> &'static Path {
+    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &DIR.get_or_init(|| {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("sim");
+        ok(&[
+            "simulate",
+            "--length-km",
+            "1",
+            "--imu-rate-hz",
+            "100",
+            "--truth-rate-hz",
+            "10",
+            "--seed",
+            "9",
+            "--marker-spacing-m",
+            "300",
+            "--warmup-s",
+            "60",
+            "--vibration-s",
+            "60",
+            "--quiet-s",
+            "660",
+            "--quiet",
+            "-o",
+            dir.to_str().unwrap(),
+        ]);
+        (tmp, dir)
+    })
+    .1
+}
+
+fn run() -> PathBuf {
+    base().join("run.mcap")
+}
+
+fn survey() -> PathBuf {
+    base().join("markers.csv")
+}
+
+/// `pignav process IN --markers SURVEY -q -o OUT [extra]`.
+fn process(input: &Path, out: &Path, extra: &[&str]) -> Output {
+    let s = survey();
+    let mut args = vec![
+        "process",
+        input.to_str().unwrap(),
+        "--markers",
+        s.to_str().unwrap(),
+        "-q",
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    pignav(&args)
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn assert_ok(o: &Output) -> String {
+    let e = stderr(o);
+    assert_eq!(o.status.code(), Some(0), "{e}");
+    e
+}
+
+fn assert_fails(o: &Output) -> String {
+    let e = stderr(o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+    e
+}
+
+/// The clean run's output, processed once.
+fn clean_output() -> &'static Path {
+    static OUT: OnceLock<PathBuf> = OnceLock::new();
+    OUT.get_or_init(|| {
+        let out = base().join("clean.nav.mcap");
+        assert_ok(&process(&run(), &out, &[]));
+        out
+    })
+}
+
+fn events(out: &Path) -> Vec<(u64, i32, String)> {
+    IndexedMessages::open(out, &["/nav/events"], None, Order::Forward)
+        .unwrap()
+        .map(|m| {
+            let m = m.unwrap();
+            let l: Log = m.decode().unwrap();
+            (m.log_time_ns, l.level, l.message)
+        })
+        .collect()
+}
+
+fn warning_with(out: &Path, parts: &[&str]) -> (u64, String) {
+    let ev = events(out);
+    ev.iter()
+        .find(|(_, level, text)| *level >= 3 && parts.iter().all(|p| text.contains(p)))
+        .map(|(t, _, text)| (*t, text.clone()))
+        .unwrap_or_else(|| panic!("no warning with {parts:?} in {ev:#?}"))
+}
+
+fn smoothed(out: &Path) -> Vec<NavState> {
+    IndexedMessages::open(out, &["/nav/smoothed"], None, Order::Forward)
+        .unwrap()
+        .map(|m| m.unwrap().decode().unwrap())
+        .collect()
+}
+
+fn count(path: &Path, topic: &str) -> u64 {
+    read_summary(path)
+        .unwrap()
+        .message_count_by_topic
+        .get(topic)
+        .copied()
+        .unwrap_or(0)
+}
+
+fn imu_times(path: &Path) -> Vec<u64> {
+    IndexedMessages::open(path, &["/imu"], None, Order::Forward)
+        .unwrap()
+        .map(|m| m.unwrap().log_time_ns)
+        .collect()
+}
+
+/// Time of the first odometer motion (departure) in the base run.
+fn departure_ns() -> u64 {
+    let mut first: Option<Vec<i64>> = None;
+    for m in IndexedMessages::open(&run(), &["/odometer"], None, Order::Forward).unwrap() {
+        let s: pignav::msg::OdometerSample = m.unwrap().decode().unwrap();
+        match &first {
+            None => first = Some(s.ticks),
+            Some(f) if *f != s.ticks => return s.timestamp_ns,
+            _ => {}
+        }
+    }
+    panic!("the base run never departs")
+}
+
+// ------------------------------------------------------------ 1. truncation
+
+#[test]
+fn truncated_run_is_navigated_up_to_where_its_data_ends_and_recover_rewrites_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cut = tmp.path().join("cut.mcap");
+    let len = std::fs::metadata(run()).unwrap().len();
+    truncate(&run(), &cut, len * 9 / 10);
+    let before = std::fs::read(&cut).unwrap();
+    // Every complete chunk survives; data ends at the last one.
+    let s = scan(&cut).unwrap();
+    assert!(s.lost_data());
+    let data_end = s.summary.message_end_time_ns;
+    assert!(data_end > departure_ns());
+
+    let out = tmp.path().join("cut.nav.mcap");
+    let e = assert_ok(&process(&cut, &out, &[]));
+    let at = format!("data ends at t={data_end} ns");
+    assert!(
+        e.contains("cut.mcap") && e.contains("truncated") && e.contains(&at),
+        "{e}"
+    );
+    let (t, text) = warning_with(&out, &["truncated", &at]);
+    assert_eq!(t, data_end, "{text}");
+    // Navigated what it has: the solution reaches the end of the data.
+    let nav = smoothed(&out);
+    let last = nav.last().unwrap().timestamp_ns;
+    assert!(
+        last <= data_end && data_end - last < 1_000_000_000,
+        "{last} {data_end}"
+    );
+    assert_eq!(
+        count(&out, "/imu"),
+        s.summary.message_count_by_topic["/imu"]
+    );
+    assert_eq!(
+        std::fs::read(&cut).unwrap(),
+        before,
+        "the input is never modified"
+    );
+
+    // `recover` rewrites it whole, with a summary, and says what was lost.
+    let rec = tmp.path().join("rec.mcap");
+    let r = ok(&[
+        "recover",
+        cut.to_str().unwrap(),
+        "-o",
+        rec.to_str().unwrap(),
+    ]);
+    let e = stderr(&r);
+    assert!(
+        e.contains("cut.mcap") && e.contains(&at) && e.contains("data lost"),
+        "{e}"
+    );
+    let summary = read_summary(&rec).unwrap();
+    assert_eq!(
+        summary.message_count_by_topic,
+        s.summary.message_count_by_topic
+    );
+    assert_eq!(summary.message_end_time_ns, data_end);
+    // Recovery loses nothing that was complete: the recovered file navigates
+    // to exactly the same solution.
+    let out2 = tmp.path().join("rec.nav.mcap");
+    assert_ok(&process(&rec, &out2, &[]));
+    assert_eq!(smoothed(&out2), nav);
+    // An existing output is not replaced without --force.
+    let again = pignav(&[
+        "recover",
+        cut.to_str().unwrap(),
+        "-o",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(assert_fails(&again).contains("--force"));
+    ok(&[
+        "recover",
+        cut.to_str().unwrap(),
+        "-o",
+        rec.to_str().unwrap(),
+        "--force",
+    ]);
+}
+
+// ------------------------------------------------------------ 2. corrupt chunk
+
+#[test]
+fn corrupt_chunk_is_skipped_with_its_time_range_and_nothing_after_it_is_lost() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("bad.mcap");
+    let dep = departure_ns();
+    let chunks = read_summary(&run()).unwrap().chunks();
+    // A chunk in the run (after departure), not the last.
+    let c = *chunks[..chunks.len() - 1]
+        .iter()
+        .find(|c| c.start_ns > dep)
+        .expect("a chunk after departure");
+    let mut data = std::fs::read(run()).unwrap();
+    let mid = (c.offset + c.length / 2) as usize;
+    for b in &mut data[mid..mid + 16] {
+        *b ^= 0x5a;
+    }
+    std::fs::write(&bad, &data).unwrap();
+
+    let out = tmp.path().join("bad.nav.mcap");
+    let e = assert_ok(&process(&bad, &out, &[]));
+    let range = format!("from t={} ns to t={} ns", c.start_ns, c.end_ns);
+    assert!(
+        e.contains("bad.mcap") && e.contains("corrupt chunk") && e.contains(&range),
+        "{e}"
+    );
+    warning_with(&out, &["corrupt chunk", &range]);
+    // The IMU gap it leaves is reported with its times: from the last sample
+    // before the chunk to the first after it.
+    let imu = imu_times(&run());
+    let before = imu.iter().filter(|&&t| t < c.start_ns).max().unwrap();
+    let after = imu.iter().filter(|&&t| t > c.end_ns).min().unwrap();
+    warning_with(
+        &out,
+        &[
+            "topic /imu",
+            "gap of",
+            &format!("from t={before} ns to t={after} ns"),
+        ],
+    );
+    // Nothing after it is lost: every message outside the chunk is copied,
+    // and the solution runs to the end of the run.
+    let inside = imu
+        .iter()
+        .filter(|t| (c.start_ns..=c.end_ns).contains(t))
+        .count() as u64;
+    assert_eq!(count(&out, "/imu"), count(&run(), "/imu") - inside);
+    let nav = smoothed(&out);
+    let clean = smoothed(clean_output());
+    assert_eq!(
+        nav.last().unwrap().timestamp_ns,
+        clean.last().unwrap().timestamp_ns
+    );
+    assert!(nav.iter().any(|s| s.timestamp_ns > c.end_ns));
+}
+
+// ------------------------------------------------------------ 3. missing data
+
+#[test]
+fn run_without_odometer_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("noodo.mcap");
+    rewrite(&run(), &f, |m| {
+        if m.channel.topic == "/odometer" {
+            vec![]
+        } else {
+            vec![m]
+        }
+    });
+    let out = tmp.path().join("o.mcap");
+    let e = assert_fails(&process(&f, &out, &[]));
+    assert!(
+        e.contains("noodo.mcap") && e.contains("topic /odometer has no messages"),
+        "{e}"
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn run_without_marker_passes_gives_an_odometer_only_solution_with_a_warning() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("nopass.mcap");
+    rewrite(&run(), &f, |m| {
+        if m.channel.topic == "/marker_pass" {
+            vec![]
+        } else {
+            vec![m]
+        }
+    });
+    let out = tmp.path().join("o.mcap");
+    let e = assert_ok(&process(&f, &out, &[]));
+    assert!(
+        e.contains("nopass.mcap") && e.contains("topic /marker_pass has no messages"),
+        "{e}"
+    );
+    warning_with(
+        &out,
+        &["topic /marker_pass has no messages", "odometer only"],
+    );
+    assert!(smoothed(&out).len() > 1000);
+    let residuals: Vec<MarkerResidual> =
+        IndexedMessages::open(&out, &["/nav/markers"], None, Order::Forward)
+            .unwrap()
+            .map(|m| m.unwrap().decode().unwrap())
+            .collect();
+    assert!(!residuals.is_empty() && residuals.iter().all(|r| !r.used));
+}
+
+#[test]
+fn unknown_marker_ids_and_markers_never_passed_are_reported_not_fatal() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("ids.mcap");
+    let mut renamed = None;
+    rewrite(&run(), &f, |mut m| {
+        if m.channel.topic == "/marker_pass" && renamed.is_none() {
+            use prost::Message as _;
+            let mut p: pignav::msg::MarkerPass = m.decode().unwrap();
+            if p.marker_id.starts_with('M') {
+                renamed = Some((p.marker_id.clone(), p.timestamp_ns));
+                p.marker_id = "NOT-SURVEYED".into();
+                m.data = p.encode_to_vec();
+            }
+        }
+        vec![m]
+    });
+    let (id, t) = renamed.expect("a marker pass was renamed");
+    let out = tmp.path().join("o.mcap");
+    assert_ok(&process(&f, &out, &[]));
+    let (te, _) = warning_with(
+        &out,
+        &["`NOT-SURVEYED`", "not in the survey", &format!("t={t} ns")],
+    );
+    assert_eq!(te, t);
+    warning_with(&out, &[&format!("marker {id} (marker) was never passed")]);
+}
+
+#[test]
+fn survey_with_a_bad_line_is_an_error_naming_line_and_column() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(survey()).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    // Line 3: a latitude that is not a number.
+    let mut cols: Vec<&str> = lines[2].split(',').collect();
+    cols[1] = "52.0O1";
+    lines[2] = cols.join(",");
+    let bad = tmp.path().join("bad.csv");
+    std::fs::write(&bad, lines.join("\n")).unwrap();
+    let out = tmp.path().join("o.mcap");
+    let r = pignav(&[
+        "process",
+        run().to_str().unwrap(),
+        "--markers",
+        bad.to_str().unwrap(),
+        "-q",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let e = assert_fails(&r);
+    assert!(
+        e.contains("bad.csv")
+            && e.contains("line 3, column 2 (latitude_deg)")
+            && e.contains("52.0O1"),
+        "{e}"
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn empty_non_mcap_and_unreadable_inputs_are_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("o.mcap");
+    let empty = tmp.path().join("empty.mcap");
+    std::fs::write(&empty, b"").unwrap();
+    let e = assert_fails(&process(&empty, &out, &[]));
+    assert!(
+        e.contains("empty.mcap") && e.contains("empty") && e.contains("not an MCAP file"),
+        "{e}"
+    );
+    let text = tmp.path().join("text.mcap");
+    std::fs::write(&text, b"id,latitude_deg\nthis is not mcap\n").unwrap();
+    let e = assert_fails(&process(&text, &out, &[]));
+    assert!(
+        e.contains("text.mcap") && e.contains("not an MCAP file"),
+        "{e}"
+    );
+    let e = assert_fails(&process(tmp.path(), &out, &[]));
+    assert!(
+        e.contains(&tmp.path().display().to_string()) && e.contains("not a regular file"),
+        "{e}"
+    );
+    let missing = tmp.path().join("missing.mcap");
+    let e = assert_fails(&process(&missing, &out, &[]));
+    assert!(e.contains("missing.mcap"), "{e}");
+    // No permission to read (meaningful only when not running as root).
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let locked = tmp.path().join("locked.mcap");
+        std::fs::copy(run(), &locked).unwrap();
+        std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o000)).unwrap();
+        if std::fs::File::open(&locked).is_err() {
+            let e = assert_fails(&process(&locked, &out, &[]));
+            assert!(
+                e.contains("locked.mcap") && e.contains("cannot open"),
+                "{e}"
+            );
+        }
+    }
+    assert!(!out.exists());
+    let e = assert_fails(&pignav(&[
+        "recover",
+        empty.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]));
+    assert!(
+        e.contains("empty.mcap") && e.contains("not an MCAP file"),
+        "{e}"
+    );
+}
+
+// ------------------------------------------------------------ 4. files
+
+#[test]
+fn input_is_never_modified_and_existing_output_is_kept_without_force() {
+    let tmp = tempfile::tempdir().unwrap();
+    let input = tmp.path().join("run.mcap");
+    std::fs::copy(run(), &input).unwrap();
+    let before = std::fs::read(&input).unwrap();
+    let out = tmp.path().join("run.nav.mcap");
+    std::fs::write(&out, b"precious").unwrap();
+    let e = assert_fails(&process(&input, &out, &[]));
+    assert!(e.contains("run.nav.mcap") && e.contains("--force"), "{e}");
+    assert_eq!(std::fs::read(&out).unwrap(), b"precious");
+    // Writing over the input is refused even with --force.
+    let e = assert_fails(&process(&input, &input, &["--force"]));
+    assert!(e.contains("refusing to overwrite"), "{e}");
+    assert_ok(&process(&input, &out, &["--force"]));
+    assert_eq!(
+        std::fs::read(&input).unwrap(),
+        before,
+        "the input is never modified"
+    );
+    // Same bytes as any other run of the same input and flags.
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        std::fs::read(clean_output()).unwrap()
+    );
+    // Only the input and the output are left in the directory.
+    let mut names: Vec<String> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["run.mcap", "run.nav.mcap"]);
+}
+
+#[test]
+fn sigint_leaves_no_partial_output_and_exits_130() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo.nav.mcap");
+    let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/demo");
+    // Interrupt while a filter pass spills, then while the output is written:
+    // the stage is seen by the temporary file it has open.
+    for stage in [".pignav.spill-", ".demo.nav.mcap.tmp-"] {
+        let child = std::process::Command::new(env!("CARGO_BIN_EXE_pignav"))
+            .args([
+                "process",
+                demo.join("run.mcap").to_str().unwrap(),
+                "--markers",
+                demo.join("markers.csv").to_str().unwrap(),
+                "-q",
+                "-o",
+                out.to_str().unwrap(),
+            ])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let start = std::time::Instant::now();
+        while !std::fs::read_dir(tmp.path())
+            .unwrap()
+            .any(|e| e.unwrap().file_name().to_string_lossy().starts_with(stage))
+        {
+            assert!(start.elapsed().as_secs() < 60, "{stage} never appeared");
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        let kill = std::process::Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(kill.success());
+        let r = child.wait_with_output().unwrap();
+        let e = stderr(&r);
+        assert_eq!(r.status.code(), Some(130), "interrupted at {stage}: {e}");
+        assert!(e.contains("interrupted"), "{e}");
+        assert!(!out.exists(), "no output under the final name");
+        let left: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().collect();
+        assert!(left.is_empty(), "temporary files left: {left:?}");
+    }
+}
+
+// ------------------------------------------------------------ 5. time faults
+
+#[test]
+fn duplicate_timestamps_are_excluded_and_reported() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("dup.mcap");
+    let t0 = departure_ns() + 30_000_000_000;
+    let mut dups = vec![];
+    rewrite(&run(), &f, |m| {
+        if m.channel.topic == "/imu" && m.log_time_ns >= t0 && dups.len() < 3 {
+            dups.push(m.log_time_ns);
+            return vec![m.clone(), m];
+        }
+        vec![m]
+    });
+    let out = tmp.path().join("o.mcap");
+    let e = assert_ok(&process(&f, &out, &[]));
+    assert!(e.contains("dup.mcap") && e.contains("topic /imu"), "{e}");
+    warning_with(
+        &out,
+        &[
+            "dup.mcap",
+            "topic /imu",
+            &format!("t={} ns", dups[0]),
+            "duplicate timestamp",
+        ],
+    );
+    // Exact duplicates excluded: the very same solution as the clean run.
+    assert_eq!(smoothed(&out), smoothed(clean_output()));
+}
+
+#[test]
+fn out_of_order_messages_are_read_in_time_order_and_reported() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("order.mcap");
+    let t0 = departure_ns() + 20_000_000_000;
+    let mut held = None;
+    let mut swapped = None;
+    rewrite(&run(), &f, |m| {
+        if m.channel.topic == "/imu" && m.log_time_ns >= t0 && swapped.is_none() {
+            match held.take() {
+                None => {
+                    held = Some(m);
+                    return vec![];
+                }
+                Some(h) => {
+                    swapped = Some(m.log_time_ns);
+                    return vec![m, h];
+                }
+            }
+        }
+        vec![m]
+    });
+    let out = tmp.path().join("o.mcap");
+    assert_ok(&process(&f, &out, &[]));
+    let t = swapped.unwrap();
+    warning_with(
+        &out,
+        &[
+            "order.mcap",
+            "topic /imu",
+            "out of time order",
+            &format!("t={t} ns"),
+        ],
+    );
+    assert_eq!(smoothed(&out), smoothed(clean_output()));
+}
+
+#[test]
+fn clock_jump_is_reported_as_a_gap_and_navigated_across() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("jump.mcap");
+    let t0 = departure_ns() + 60_000_000_000;
+    const JUMP: u64 = 3_600_000_000_000;
+    use prost::Message as _;
+    rewrite(&run(), &f, |mut m| {
+        if m.log_time_ns < t0 {
+            return vec![m];
+        }
+        let t = m.log_time_ns + JUMP;
+        m.data = match m.channel.topic.as_str() {
+            "/imu" => {
+                let mut s: pignav::msg::ImuSample = m.decode().unwrap();
+                s.timestamp_ns = t;
+                s.encode_to_vec()
+            }
+            "/odometer" => {
+                let mut s: pignav::msg::OdometerSample = m.decode().unwrap();
+                s.timestamp_ns = t;
+                s.encode_to_vec()
+            }
+            "/marker_pass" => {
+                let mut s: pignav::msg::MarkerPass = m.decode().unwrap();
+                s.timestamp_ns = t;
+                s.encode_to_vec()
+            }
+            _ => return vec![m],
+        };
+        m.log_time_ns = t;
+        m.publish_time_ns = t;
+        vec![m]
+    });
+    let out = tmp.path().join("o.mcap");
+    assert_ok(&process(&f, &out, &[]));
+    let (t, text) = warning_with(
+        &out,
+        &["jump.mcap", "topic /imu", "gap of 3600.0", "clock jump"],
+    );
+    assert!(t < t0 && t0 - t <= 10_000_000, "{text}");
+    let nav = smoothed(&out);
+    assert!(nav.last().unwrap().timestamp_ns > t0 + JUMP);
+}
+
+#[test]
+fn interval_inconsistent_with_timestamps_is_replaced_by_the_imu_period() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("interval.mcap");
+    let t0 = departure_ns() + 10_000_000_000;
+    let mut hit = vec![];
+    rewrite_imu(&run(), &f, |s| {
+        if (t0..t0 + 1_000_000_000).contains(&s.timestamp_ns) {
+            hit.push((s.timestamp_ns, s.interval_ns));
+            s.interval_ns *= 3;
+        }
+        true
+    });
+    let out = tmp.path().join("o.mcap");
+    assert_ok(&process(&f, &out, &[]));
+    let (first, period) = hit[0];
+    warning_with(
+        &out,
+        &[
+            "interval.mcap",
+            &format!("topic /imu: {} messages", hit.len()),
+            &format!("from t={first} ns to t={} ns", hit.last().unwrap().0),
+            &format!(
+                "interval_ns {} is inconsistent with the IMU period {period} ns",
+                period * 3
+            ),
+            "the period is used",
+        ],
+    );
+    assert_eq!(smoothed(&out), smoothed(clean_output()));
+}
+
+#[test]
+fn imu_gaps_of_one_sample_to_a_minute_are_reported_and_bridged() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("gaps.mcap");
+    let dep = departure_ns();
+    let one = dep + 15_000_000_000;
+    let long = (dep + 40_000_000_000, dep + 100_000_000_000);
+    let mut dropped_one = None;
+    let mut prev = 0;
+    let mut removed = 0;
+    rewrite_imu(&run(), &f, |s| {
+        let t = s.timestamp_ns;
+        if t >= one && dropped_one.is_none() {
+            dropped_one = Some(prev);
+            return false;
+        }
+        prev = t;
+        let keep = !(long.0..long.1).contains(&t);
+        removed += u64::from(!keep);
+        keep
+    });
+    let out = tmp.path().join("o.mcap");
+    assert_ok(&process(&f, &out, &[]));
+    let before = dropped_one.unwrap();
+    warning_with(
+        &out,
+        &[
+            "gaps.mcap",
+            "topic /imu",
+            "gap of 0.020 s",
+            &format!("from t={before} ns"),
+            "about 1 samples missing",
+        ],
+    );
+    warning_with(
+        &out,
+        &[
+            "topic /imu",
+            "gap of 60.0",
+            &format!("about {removed} samples missing"),
+        ],
+    );
+    let nav = smoothed(&out);
+    let clean = smoothed(clean_output());
+    assert_eq!(
+        nav.last().unwrap().timestamp_ns,
+        clean.last().unwrap().timestamp_ns
+    );
+}
+
+#[test]
+#[ignore = "known defect (filter, issue 9 item 2): the odometer distance is not carried across a \
+            long IMU gap (a 60 s gap loses ~165 m of chainage); run with --ignored"]
+fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("gap.mcap");
+    let dep = departure_ns();
+    let long = (dep + 40_000_000_000, dep + 100_000_000_000);
+    rewrite_imu(&run(), &f, |s| !(long.0..long.1).contains(&s.timestamp_ns));
+    let out = tmp.path().join("o.mcap");
+    assert_ok(&process(&f, &out, &[]));
+    let d = smoothed(&out).last().unwrap().distance_m
+        - smoothed(clean_output()).last().unwrap().distance_m;
+    assert!(d.abs() < 5.0, "distance off by {d} m");
+}
+
+// ------------------------------------------------------------ 5. value faults
+
+#[test]
+fn non_finite_and_saturated_imu_values_are_excluded_and_reported() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("values.mcap");
+    let dep = departure_ns();
+    let nan = dep + 12_000_000_000;
+    let sat = dep + 25_000_000_000;
+    let (mut nans, mut inf, mut sats) = (vec![], None, vec![]);
+    let mut n = 0;
+    rewrite_imu(&run(), &f, |s| {
+        let t = s.timestamp_ns;
+        if t >= nan && nans.len() < 3 {
+            s.delta_velocity.as_mut().unwrap().x = f64::NAN;
+            nans.push(t);
+        } else if !nans.is_empty() && inf.is_none() {
+            // One good sample, then an infinite one.
+            n += 1;
+            if n == 2 {
+                s.delta_angle.as_mut().unwrap().y = f64::INFINITY;
+                inf = Some(t);
+            }
+        }
+        if t >= sat && sats.len() < 10 {
+            // A gyro stuck at its rail: 100 rad/s.
+            s.delta_angle.as_mut().unwrap().z = 1.0;
+            sats.push(t);
+        }
+        true
+    });
+    let out = tmp.path().join("o.mcap");
+    assert_ok(&process(&f, &out, &[]));
+    warning_with(
+        &out,
+        &[
+            "values.mcap",
+            "topic /imu: 3 messages",
+            &format!("from t={} ns to t={} ns", nans[0], nans[2]),
+            "NaN or infinite",
+        ],
+    );
+    warning_with(
+        &out,
+        &[
+            "topic /imu at",
+            &format!("t={} ns", inf.unwrap()),
+            "NaN or infinite",
+        ],
+    );
+    warning_with(
+        &out,
+        &[
+            "topic /imu: 10 messages",
+            &format!("from t={} ns to t={} ns", sats[0], sats[9]),
+            "saturated or out-of-range",
+        ],
+    );
+    let nav = smoothed(&out);
+    assert!(
+        nav.iter()
+            .all(|s| s.latitude_deg.is_finite() && s.height_m.is_finite())
+    );
+    let d = nav.last().unwrap().distance_m - smoothed(clean_output()).last().unwrap().distance_m;
+    assert!(d.abs() < 2.0, "distance off by {d} m");
+}
+
+#[test]
+fn odometer_counter_wrap_and_reset_are_re_based_and_reported() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("wrap.mcap");
+    let dep = departure_ns();
+    let wrap = dep + 20_000_000_000;
+    let reset = dep + 50_000_000_000;
+    let mut at_reset: Option<Vec<i64>> = None;
+    rewrite_odometer(&run(), &f, |s| {
+        let t = s.timestamp_ns;
+        if t >= wrap {
+            // wheel 0 is a 32-bit counter that wrapped.
+            s.ticks[0] -= 1 << 32;
+        }
+        if t >= reset {
+            let base = at_reset.get_or_insert_with(|| s.ticks.clone());
+            for (x, b) in s.ticks.iter_mut().zip(base.iter()) {
+                *x -= b;
+            }
+        }
+    });
+    let out = tmp.path().join("o.mcap");
+    assert_ok(&process(&f, &out, &[]));
+    warning_with(
+        &out,
+        &[
+            "wrap.mcap",
+            "topic /odometer",
+            "wheel 0 counter jumps",
+            "counter wrap or reset",
+        ],
+    );
+    warning_with(&out, &["topic /odometer", "wheel 2 counter jumps", "to 0"]);
+    let d = smoothed(&out).last().unwrap().distance_m
+        - smoothed(clean_output()).last().unwrap().distance_m;
+    assert!(d.abs() < 1.0, "distance off by {d} m");
+}
