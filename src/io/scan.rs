@@ -415,6 +415,20 @@ impl RecoveringReader {
                 return Ok(());
             }
         };
+        if header.uncompressed_size > RECORD_LENGTH_LIMIT as u64 {
+            self.damage.push(Damage::CorruptChunk {
+                offset,
+                length: 9 + len,
+                start_ns: header.message_start_time,
+                end_ns: header.message_end_time,
+                reason: format!(
+                    "it declares {} bytes uncompressed, over the {} MiB limit",
+                    header.uncompressed_size,
+                    RECORD_LENGTH_LIMIT >> 20
+                ),
+            });
+            return Ok(());
+        }
         let mut reader = LinearReader::new_with_options(
             LinearReaderOptions::default()
                 .with_skip_start_magic(true)
@@ -428,8 +442,19 @@ impl RecoveringReader {
         let mut records = Vec::new();
         // Schemas and channels of a chunk that turns out corrupt must not stay.
         let saved = self.state.snapshot();
+        let mut inner_len = 0u64;
+        // The channels with messages in the chunk: what the summary's
+        // message index offsets are keyed by (indexed reading filters
+        // chunks by topic on these keys; it does not use the offsets).
+        let mut channels: BTreeMap<u16, u64> = BTreeMap::new();
         let failure: Option<String> = loop {
             let Some(event) = reader.next_event() else {
+                if inner_len != header.uncompressed_size {
+                    break Some(format!(
+                        "it holds {inner_len} bytes of records, its header says {}",
+                        header.uncompressed_size
+                    ));
+                }
                 break None;
             };
             match event {
@@ -450,8 +475,14 @@ impl RecoveringReader {
                     fed += n;
                 }
                 Ok(LinearReadEvent::Record { opcode, data }) => {
+                    inner_len += 9 + data.len() as u64;
                     match self.state.handle(opcode, data) {
-                        Ok(Some(r)) => records.push(r),
+                        Ok(Some(r)) => {
+                            if let Record::Message(m) = &r {
+                                channels.insert(m.channel.id, 0);
+                            }
+                            records.push(r)
+                        }
                         Ok(None) => {}
                         Err(e) => break Some(format!("a record in it is malformed: {e:#}")),
                     }
@@ -482,7 +513,7 @@ impl RecoveringReader {
                     message_end_time: header.message_end_time,
                     chunk_start_offset: offset,
                     chunk_length: 9 + len,
-                    message_index_offsets: BTreeMap::new(),
+                    message_index_offsets: channels,
                     message_index_length: 0,
                     compression: header.compression.clone(),
                     compressed_size: (9 + len).saturating_sub(data_offset),
@@ -583,14 +614,44 @@ pub fn scan(path: &Path) -> anyhow::Result<Scan> {
     while r.next_record()?.is_some() {}
     if r.damage.is_empty() {
         // Intact: the file's own summary has the message indexes, so topic
-        // filters skip chunks. Fall back to the built one if it will not load.
-        if let Ok(summary) = read_summary(path) {
-            return Ok(Scan {
-                summary,
-                damage: vec![],
-                disorder: r.disorder,
-                disorder_count: r.disorder_count,
-            });
+        // filters skip chunks. It is used only when its chunk index is the
+        // one the scan found (a damaged summary can still parse).
+        let key = |c: &records::ChunkIndex| {
+            (
+                c.chunk_start_offset,
+                c.chunk_length,
+                c.message_start_time,
+                c.message_end_time,
+                c.compression.clone(),
+                c.compressed_size,
+                c.uncompressed_size,
+                c.message_index_offsets
+                    .keys()
+                    .copied()
+                    .collect::<Vec<u16>>(),
+            )
+        };
+        let mut found: Vec<_> = r.chunk_indexes.iter().map(key).collect();
+        found.sort();
+        match read_summary(path) {
+            Ok(summary) => {
+                let mut theirs: Vec<_> = summary.inner.chunk_indexes.iter().map(key).collect();
+                theirs.sort();
+                if theirs == found {
+                    return Ok(Scan {
+                        summary,
+                        damage: vec![],
+                        disorder: r.disorder,
+                        disorder_count: r.disorder_count,
+                    });
+                }
+                r.damage.push(Damage::NoSummary {
+                    reason: "the summary section does not match the data (damaged)".into(),
+                });
+            }
+            Err(e) => r.damage.push(Damage::NoSummary {
+                reason: format!("the summary section is not usable ({e:#})"),
+            }),
         }
     }
     Ok(r.into_scan())

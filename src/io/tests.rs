@@ -564,6 +564,147 @@ fn corrupted_chunk_is_detected() {
     }
 }
 
+/// Messages of a recovering read of `path` (it never errors on damage).
+fn recovered_messages(path: &Path) -> Vec<RawMessage> {
+    let mut r = super::RecoveringReader::open(path).unwrap();
+    let mut out = Vec::new();
+    while let Some(rec) = r.next_record().unwrap() {
+        if let Record::Message(m) = rec {
+            out.push(m);
+        }
+    }
+    out
+}
+
+/// A file cut at any byte: the recovering reader yields exactly the messages
+/// of the chunks that are complete before the cut, the scanned index reads
+/// them by time (both directions), and `recover` writes them as an intact file.
+#[test]
+fn truncation_at_any_byte_recovers_exactly_the_complete_chunks() {
+    let dir = tmpdir();
+    let full = dir.path().join("full.mcap");
+    write_sample(
+        &full,
+        600,
+        WriterOptions {
+            chunk_size: 2 << 10,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let summary = read_summary(&full).unwrap();
+    let bytes = std::fs::read(&full).unwrap();
+    let all = forward_messages(&full);
+    let chunks = summary.chunks();
+    assert!(chunks.len() > 5);
+    let cut_path = dir.path().join("cut.mcap");
+    let rec_path = dir.path().join("rec.mcap");
+    let data_end = chunks.last().unwrap().offset + chunks.last().unwrap().length;
+    let mut cuts: Vec<usize> = (9..bytes.len()).step_by(37).collect();
+    cuts.extend(chunks.iter().map(|c| (c.offset + c.length) as usize));
+    cuts.push(bytes.len());
+    for cut in cuts {
+        std::fs::write(&cut_path, &bytes[..cut]).unwrap();
+        let end = chunks
+            .iter()
+            .filter(|c| c.offset + c.length <= cut as u64)
+            .map(|c| c.end_ns)
+            .max();
+        let expect: Vec<RawMessage> = all
+            .iter()
+            .filter(|m| end.is_some_and(|e| m.log_time_ns <= e))
+            .cloned()
+            .collect();
+        let got = recovered_messages(&cut_path);
+        assert_eq!(got, expect, "cut at {cut}");
+        let sc = super::scan(&cut_path).unwrap();
+        if (cut as u64) < data_end {
+            assert!(sc.lost_data(), "cut at {cut}");
+        }
+        if cut == bytes.len() {
+            assert!(sc.damage.is_empty(), "{:?}", sc.damage);
+        }
+        if let Some(e) = end {
+            assert_eq!(sc.summary.message_end_time_ns, e);
+        }
+        let mut rev: Vec<RawMessage> =
+            IndexedMessages::open_with_summary(&cut_path, &sc.summary, &[], None, Order::Reverse)
+                .unwrap()
+                .collect::<anyhow::Result<_>>()
+                .unwrap();
+        rev.reverse();
+        let key = |m: &RawMessage| (m.log_time_ns, m.channel.topic.clone(), m.data.clone());
+        assert_eq!(
+            rev.iter().map(key).collect::<Vec<_>>(),
+            expect.iter().map(key).collect::<Vec<_>>(),
+            "cut at {cut}"
+        );
+        if cut % 5 == 0 {
+            let r = super::recover(&cut_path, &rec_path, true).unwrap();
+            assert_eq!(r.stats.messages, expect.len() as u64);
+            assert_eq!(
+                forward_messages(&rec_path)
+                    .iter()
+                    .map(key)
+                    .collect::<Vec<_>>(),
+                expect.iter().map(key).collect::<Vec<_>>()
+            );
+            assert!(read_summary(&rec_path).is_ok());
+        }
+    }
+}
+
+/// A chunk with a flipped byte is skipped with its time range; every other
+/// message survives, in order, also by indexed reading.
+#[test]
+fn corrupt_chunk_is_skipped_and_everything_else_survives() {
+    let dir = tmpdir();
+    let full = dir.path().join("full.mcap");
+    write_sample(&full, 2000, small_chunks()).unwrap();
+    let summary = read_summary(&full).unwrap();
+    let mut bytes = std::fs::read(&full).unwrap();
+    let c = summary.chunks()[3];
+    bytes[(c.offset + c.length / 2) as usize] ^= 0x40;
+    let bad = dir.path().join("bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let sc = super::scan(&bad).unwrap();
+    match &sc.damage[..] {
+        [
+            super::Damage::CorruptChunk {
+                offset,
+                start_ns,
+                end_ns,
+                ..
+            },
+        ] => {
+            assert_eq!(
+                (*offset, *start_ns, *end_ns),
+                (c.offset, c.start_ns, c.end_ns)
+            );
+            let text = sc.damage[0].describe(&bad);
+            assert!(
+                text.contains("bad.mcap")
+                    && text.contains(&format!("from t={start_ns} ns to t={end_ns} ns")),
+                "{text}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    let expect: Vec<RawMessage> = forward_messages(&full)
+        .into_iter()
+        .filter(|m| !(c.start_ns..=c.end_ns).contains(&m.log_time_ns))
+        .collect();
+    assert_eq!(recovered_messages(&bad), expect);
+    let fwd: Vec<RawMessage> =
+        IndexedMessages::open_with_summary(&bad, &sc.summary, &["/imu"], None, Order::Forward)
+            .unwrap()
+            .collect::<anyhow::Result<_>>()
+            .unwrap();
+    let imu: Vec<&RawMessage> = expect.iter().filter(|m| m.topic() == "/imu").collect();
+    assert_eq!(fwd.len(), imu.len());
+    assert!(fwd.iter().zip(&imu).all(|(a, b)| a.data == b.data));
+}
+
 /// Cuts and byte flips anywhere never panic.
 #[test]
 fn no_panic_on_damage_anywhere() {
@@ -586,6 +727,11 @@ fn no_panic_on_damage_anywhere() {
         let _ = read_summary(&p);
         let _ = read_metadata(&p, "pignav.run");
         if let Ok(it) = IndexedMessages::open(&p, &[], None, Order::Reverse) {
+            let _: Vec<_> = it.collect();
+        }
+        if let Ok(sc) = super::scan(&p) {
+            let it = IndexedMessages::open_with_summary(&p, &sc.summary, &[], None, Order::Reverse)
+                .unwrap();
             let _: Vec<_> = it.collect();
         }
     };
