@@ -650,6 +650,39 @@ fn clock_jump_is_reported_as_a_gap_and_navigated_across() {
 }
 
 #[test]
+fn clock_jump_back_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("back.mcap");
+    let t0 = departure_ns() + 60_000_000_000;
+    const BACK: u64 = 30_003_000_000;
+    let (mut first, mut prev) = (None, 0);
+    rewrite_imu(&run(), &f, |s| {
+        if s.timestamp_ns >= t0 {
+            first.get_or_insert(s.timestamp_ns);
+            s.timestamp_ns -= BACK;
+        } else {
+            prev = s.timestamp_ns;
+        }
+        true
+    });
+    let out = tmp.path().join("o.mcap");
+    let e = assert_fails(&process(&f, &out, &[]));
+    // The largest step back: from the last sample before the jump to the first after.
+    let t = first.unwrap() - BACK;
+    assert!(
+        e.contains("back.mcap")
+            && e.contains(&format!("topic /imu at t={t} ns"))
+            && e.contains(&format!(
+                "goes back {:.3} s (from t={prev} ns)",
+                (prev - t) as f64 * 1e-9
+            ))
+            && e.contains("clock jump back"),
+        "{e}"
+    );
+    assert!(!out.exists());
+}
+
+#[test]
 fn interval_inconsistent_with_timestamps_is_replaced_by_the_imu_period() {
     let tmp = tempfile::tempdir().unwrap();
     let f = tmp.path().join("interval.mcap");

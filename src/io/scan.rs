@@ -129,6 +129,7 @@ pub struct RecoveringReader {
     last_time: HashMap<u16, u64>,
     disorder: Vec<Disorder>,
     disorder_count: u64,
+    largest_back: BTreeMap<String, Disorder>,
     data_end: bool,
     done: bool,
 }
@@ -192,6 +193,7 @@ impl RecoveringReader {
             last_time: HashMap::new(),
             disorder: Vec::new(),
             disorder_count: 0,
+            largest_back: BTreeMap::new(),
             data_end: false,
             done: false,
         })
@@ -231,6 +233,18 @@ impl RecoveringReader {
                 let last = self.last_time.entry(m.channel.id).or_insert(t);
                 if t < *last {
                     self.disorder_count += 1;
+                    let d = Disorder {
+                        topic: m.channel.topic.clone(),
+                        log_time_ns: t,
+                        after_ns: *last,
+                    };
+                    let back = *last - t;
+                    match self.largest_back.get(&m.channel.topic) {
+                        Some(b) if b.after_ns - b.log_time_ns >= back => {}
+                        _ => {
+                            self.largest_back.insert(m.channel.topic.clone(), d);
+                        }
+                    }
                     if self.disorder.len() < DISORDER_LISTED {
                         self.disorder.push(Disorder {
                             topic: m.channel.topic.clone(),
@@ -582,6 +596,7 @@ impl RecoveringReader {
             damage: self.damage,
             disorder: self.disorder,
             disorder_count: self.disorder_count,
+            largest_back: self.largest_back,
         }
     }
 }
@@ -597,6 +612,8 @@ pub struct Scan {
     pub disorder: Vec<Disorder>,
     /// How many messages are out of order in all.
     pub disorder_count: u64,
+    /// Per topic, the message that steps furthest back in time.
+    pub largest_back: BTreeMap<String, Disorder>,
 }
 
 impl Scan {
@@ -643,6 +660,7 @@ pub fn scan(path: &Path) -> anyhow::Result<Scan> {
                         damage: vec![],
                         disorder: r.disorder,
                         disorder_count: r.disorder_count,
+                        largest_back: r.largest_back,
                     });
                 }
                 r.damage.push(Damage::NoSummary {

@@ -1210,6 +1210,24 @@ fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
         }
         events.push(Event::warn(d.time_ns(), text));
     }
+    for d in scan.largest_back.values() {
+        // A step back of more than a second on a sensor topic is a clock
+        // jump back: the two overlapping stretches cannot be told apart once
+        // read in time order, so this is an error, not a guess.
+        if matches!(d.topic.as_str(), "/imu" | "/odometer")
+            && d.after_ns - d.log_time_ns > CLOCK_JUMP_BACK_NS
+        {
+            bail!(
+                "{}: topic {} at t={} ns: the log time goes back {:.3} s (from t={} ns) in the file: \
+                 a clock jump back; the overlapping times cannot be navigated",
+                input.display(),
+                d.topic,
+                d.log_time_ns,
+                (d.after_ns - d.log_time_ns) as f64 * 1e-9,
+                d.after_ns
+            );
+        }
+    }
     for d in &scan.disorder {
         events.push(Event::warn(
             d.log_time_ns,
@@ -1266,6 +1284,9 @@ fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
         check,
     })
 }
+
+/// A larger step back in time on a sensor topic, in file order, is a clock jump.
+const CLOCK_JUMP_BACK_NS: u64 = 1_000_000_000;
 
 /// The input's index, its damage and fault warnings, and the check settings.
 struct InputIndex {
