@@ -689,6 +689,11 @@ impl Simulator {
         Ok(sim)
     }
 
+    /// The planned route (its arcs are the truth bend list, `Route::bends`).
+    pub fn route(&self) -> &Route {
+        &self.route
+    }
+
     pub fn route_length_m(&self) -> f64 {
         self.route.length_m
     }

@@ -191,6 +191,40 @@ impl Route {
     pub fn breakpoints(&self) -> impl Iterator<Item = f64> + '_ {
         self.heading.breakpoints().chain(self.pitch.breakpoints())
     }
+
+    /// Every constant-curvature arc of the route (the truth bend list), in
+    /// chainage order: a slope or HDD crossing is several vertical arcs.
+    pub fn bends(&self) -> Vec<TruthBend> {
+        let arcs = |c: &Channel, vertical: bool| {
+            c.arcs
+                .iter()
+                .map(move |a| TruthBend {
+                    start_m: a.s0_m,
+                    end_m: a.s0_m + a.len_m(),
+                    angle_deg: (a.a1_rad - a.a0_rad).to_degrees(),
+                    radius_m: 1.0 / a.kappa_rad_m.abs(),
+                    vertical,
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut v = arcs(&self.heading, false);
+        v.extend(arcs(&self.pitch, true));
+        v.sort_by(|a, b| a.start_m.total_cmp(&b.start_m));
+        v
+    }
+}
+
+/// One arc of the route: curvature 1/radius between the ramps (ramps of
+/// min(0.75 m, half the arc) at each end, so the arc is angle × radius long).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TruthBend {
+    pub start_m: f64,
+    pub end_m: f64,
+    /// Turn angle: heading (+ right) or pitch (+ up), deg.
+    pub angle_deg: f64,
+    pub radius_m: f64,
+    /// Pitch arc (else heading).
+    pub vertical: bool,
 }
 
 /// Planner inputs.
