@@ -1,0 +1,631 @@
+//! The centreline of a processed run against distance: resampling of the
+//! smoothed solution at a fixed along-path step, curvature of the pipe axis
+//! from the smoothed attitude, bending strain, and the bend list. Pure: takes
+//! samples, returns numbers; no I/O.
+//!
+//! Curvature. The pipe axis is the body x axis, whose unit tangent in local
+//! ENU is t = (cos p sin h, cos p cos h, sin p). Between two consecutive grid
+//! points the tangent turns by the rotation vector ω (angle between the two
+//! tangents about their common normal). The curvature vector dt/ds splits
+//! into two orthogonal parts in the frame of the mid tangent t_m: the
+//! horizontal normal n_h = t_m × up / |t_m × up| (to the right of the axis)
+//! and n_v = n_h × t_m (up, in the vertical plane of the axis):
+//! - vertical curvature κ_v = ω·n_h / ds = dp/ds, positive when the axis turns up;
+//! - horizontal curvature κ_h = −ω·n_v / ds = cos p · dh/ds, positive when it
+//!   turns right (clockwise seen from above).
+//!
+//! κ² = κ_h² + κ_v². Near a vertical axis (|p| > 87°) n_h is carried over from
+//! the last well-defined step, so U-crossings need no special case.
+//! Bending strain of the outer fibre is κ · D / 2 (D the outer diameter).
+//!
+//! Bends. Curvature is computed on a fine analysis grid
+//! ([`BendConfig::analysis_step_m`]), averaged over a centred window
+//! ([`BendConfig::window_m`]) and thresholded with hysteresis; each region is
+//! one bend. Its angle is the angle between the tangents at its two ends (no
+//! smoothing involved). Its radius comes from a least-squares fit of a
+//! constant-curvature arc to the accumulated turn angle against distance
+//! (a ramp from a0 to a0 + Δ between s1 and s2): R = (s2 − s1) / |Δ|. The
+//! fit uses the unsmoothed angles, so the window does not widen the arc.
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+/// One smoothed navigation epoch (a `/nav/smoothed` NavState).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct NavSample {
+    pub t_ns: u64,
+    /// Chainage, m.
+    pub distance_m: f64,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub height_m: f64,
+    pub heading_deg: f64,
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
+    /// 1-sigma position uncertainty East, North, Up, m.
+    pub sigma_enu_m: [f64; 3],
+}
+
+/// A point of the resampled centreline. Curvatures in rad/m (1/m), strains
+/// dimensionless (m/m).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct CentrelinePoint {
+    pub distance_m: f64,
+    pub t_ns: u64,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub height_m: f64,
+    pub heading_deg: f64,
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
+    pub sigma_east_m: f64,
+    pub sigma_north_m: f64,
+    pub sigma_up_m: f64,
+    /// Horizontal curvature, + right, 1/m (window average, see [`BendConfig::window_m`]).
+    pub curvature_h_per_m: f64,
+    /// Vertical curvature, + up, 1/m.
+    pub curvature_v_per_m: f64,
+    /// Total curvature, 1/m.
+    pub curvature_per_m: f64,
+    /// Bending strain from the horizontal curvature, κ_h D / 2.
+    pub strain_h: f64,
+    /// Bending strain from the vertical curvature, κ_v D / 2.
+    pub strain_v: f64,
+    /// Bending strain of the outer fibre, κ D / 2.
+    pub strain: f64,
+}
+
+/// Classification of a bend by its radius relative to the outer diameter D.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BendKind {
+    /// R < 2.5 D (fittings: 1 D, 1.5 D long-radius elbows).
+    Elbow,
+    /// 2.5 D ≤ R < 15 D (hot induction bends, typically 3 D, 5 D, 10 D).
+    Induction,
+    /// 15 D ≤ R < 100 D (cold field bends, typically 30-40 D).
+    FieldBend,
+    /// R ≥ 100 D (elastic bending: the pipe laid along the terrain).
+    Elastic,
+}
+
+impl BendKind {
+    /// Upper radius bounds of elbow, induction and field bend, in outer diameters.
+    pub const BOUNDS_D: [f64; 3] = [2.5, 15.0, 100.0];
+
+    pub fn from_radius(radius_m: f64, outer_diameter_m: f64) -> Self {
+        let r_d = radius_m / outer_diameter_m;
+        if r_d < Self::BOUNDS_D[0] {
+            Self::Elbow
+        } else if r_d < Self::BOUNDS_D[1] {
+            Self::Induction
+        } else if r_d < Self::BOUNDS_D[2] {
+            Self::FieldBend
+        } else {
+            Self::Elastic
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Elbow => "elbow",
+            Self::Induction => "induction",
+            Self::FieldBend => "field_bend",
+            Self::Elastic => "elastic",
+        }
+    }
+}
+
+/// Direction of a bend: which way the axis turns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BendDirection {
+    Left,
+    Right,
+    Up,
+    Down,
+    /// Both parts at least [`COMBINED_SHARE`] of the larger one.
+    Combined,
+}
+
+/// A bend is `Combined` when its smaller (horizontal or vertical) angle is at
+/// least this share of the larger one.
+pub const COMBINED_SHARE: f64 = 0.2;
+
+impl BendDirection {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Left => "left",
+            Self::Right => "right",
+            Self::Up => "up",
+            Self::Down => "down",
+            Self::Combined => "combined",
+        }
+    }
+}
+
+/// One detected bend.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Bend {
+    /// Start and end of the fitted arc, chainage m.
+    pub start_m: f64,
+    pub end_m: f64,
+    /// Total turn: the angle between the axis directions before and after, deg.
+    pub angle_deg: f64,
+    /// Horizontal part (+ right) and vertical part (+ up) of the turn, deg.
+    pub angle_h_deg: f64,
+    pub angle_v_deg: f64,
+    /// Radius of the fitted constant-curvature arc, m.
+    pub radius_m: f64,
+    /// Radius in outer diameters.
+    pub radius_d: f64,
+    pub direction: BendDirection,
+    pub kind: BendKind,
+    /// Peak bending strain over the bend (window-averaged curvature × D / 2).
+    pub max_strain: f64,
+    /// Position of the bend's middle.
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub height_m: f64,
+}
+
+/// Parameters of curvature and bend detection.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BendConfig {
+    /// Pipe outer diameter D, m.
+    pub outer_diameter_m: f64,
+    /// Grid step of the analysis, m (finer than the shortest arc: a 30° 5 D bend
+    /// of a 0.3 m pipe is 0.8 m long).
+    pub analysis_step_m: f64,
+    /// Width of the centred moving average of curvature, m.
+    pub window_m: f64,
+    /// A bend starts where the averaged |κ| exceeds this, 1/m.
+    pub kappa_on_per_m: f64,
+    /// ... and extends while it stays above this, 1/m.
+    pub kappa_off_per_m: f64,
+    /// Bends turning less than this are not listed, deg.
+    pub min_angle_deg: f64,
+}
+
+impl Default for BendConfig {
+    fn default() -> Self {
+        Self {
+            outer_diameter_m: 1.22,
+            analysis_step_m: 0.25,
+            window_m: 1.0,
+            // 1.5e-4 1/m is a 6.7 km radius (the simulator's shallowest sag is
+            // 1200 D = 1.7 km); the smoother's attitude noise over 1 m is below
+            // 1e-5 1/m on the demo run
+            // (a 0.03° step where a marker corrects gives 4e-4 1/m, but turns
+            // less than `min_angle_deg`).
+            kappa_on_per_m: 1.5e-4,
+            kappa_off_per_m: 0.75e-4,
+            min_angle_deg: 1.0,
+        }
+    }
+}
+
+fn tangent(heading_deg: f64, pitch_deg: f64) -> Vector3<f64> {
+    let (sh, ch) = heading_deg.to_radians().sin_cos();
+    let (sp, cp) = pitch_deg.to_radians().sin_cos();
+    Vector3::new(cp * sh, cp * ch, sp)
+}
+
+/// (heading deg in [0, 360), pitch deg) of a unit tangent.
+fn heading_pitch_deg(t: &Vector3<f64>) -> (f64, f64) {
+    let h = t.x.atan2(t.y).to_degrees().rem_euclid(360.0);
+    let h = if h >= 360.0 { 0.0 } else { h };
+    (h, t.z.atan2(t.x.hypot(t.y)).to_degrees())
+}
+
+fn wrap_deg(a: f64) -> f64 {
+    (a + 180.0).rem_euclid(360.0) - 180.0
+}
+
+/// A resampled point before curvature: position, attitude, sigmas.
+#[derive(Clone, Copy, Debug)]
+struct GridPoint {
+    p: CentrelinePoint,
+    t: Vector3<f64>,
+}
+
+fn interpolate(a: &NavSample, b: &NavSample, d_m: f64) -> GridPoint {
+    let span = b.distance_m - a.distance_m;
+    let w = if span > 0.0 {
+        ((d_m - a.distance_m) / span).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let l = |x: f64, y: f64| x + (y - x) * w;
+    let ta = tangent(a.heading_deg, a.pitch_deg);
+    let tb = tangent(b.heading_deg, b.pitch_deg);
+    let t = (ta * (1.0 - w) + tb * w).normalize();
+    let (heading_deg, pitch_deg) = heading_pitch_deg(&t);
+    let mut roll_deg = wrap_deg(a.roll_deg + w * wrap_deg(b.roll_deg - a.roll_deg));
+    if roll_deg <= -180.0 {
+        roll_deg += 360.0;
+    }
+    let dt_ns = b.t_ns.saturating_sub(a.t_ns) as f64;
+    GridPoint {
+        p: CentrelinePoint {
+            distance_m: d_m,
+            t_ns: a.t_ns + (w * dt_ns).round() as u64,
+            latitude_deg: l(a.latitude_deg, b.latitude_deg),
+            longitude_deg: l(a.longitude_deg, b.longitude_deg),
+            height_m: l(a.height_m, b.height_m),
+            heading_deg,
+            pitch_deg,
+            roll_deg,
+            sigma_east_m: l(a.sigma_enu_m[0], b.sigma_enu_m[0]),
+            sigma_north_m: l(a.sigma_enu_m[1], b.sigma_enu_m[1]),
+            sigma_up_m: l(a.sigma_enu_m[2], b.sigma_enu_m[2]),
+            ..Default::default()
+        },
+        t,
+    }
+}
+
+/// Resamples time-ordered samples at chainages k·step (k ≥ 0, within the
+/// run). The chainage is made non-decreasing; while it stands still (launch
+/// trap, stalls) the latest sample stands for it.
+fn resample(samples: &[NavSample], step_m: f64) -> Vec<GridPoint> {
+    let mut out = Vec::new();
+    let mut prev: Option<NavSample> = None;
+    let mut k: u64 = 0;
+    for s in samples {
+        let Some(a) = prev else {
+            k = (s.distance_m.max(0.0) / step_m).ceil() as u64;
+            prev = Some(*s);
+            continue;
+        };
+        if s.distance_m <= a.distance_m {
+            prev = Some(NavSample {
+                distance_m: a.distance_m,
+                ..*s
+            });
+            continue;
+        }
+        loop {
+            let d = k as f64 * step_m;
+            if d > s.distance_m {
+                break;
+            }
+            out.push(interpolate(&a, s, d));
+            k += 1;
+        }
+        prev = Some(*s);
+    }
+    if let (Some(a), true) = (prev, out.is_empty()) {
+        // A run that never moved: one point.
+        out.push(interpolate(&a, &a, a.distance_m));
+    }
+    out
+}
+
+/// Per-step curvature (κ_h, κ_v) in 1/m between consecutive grid points.
+fn step_curvatures(grid: &[GridPoint]) -> Vec<(f64, f64)> {
+    let up = Vector3::z();
+    let sin_3deg = 3f64.to_radians().sin();
+    let mut n_h_prev = Vector3::x();
+    grid.windows(2)
+        .map(|w| {
+            let (t1, t2) = (w[0].t, w[1].t);
+            let ds = w[1].p.distance_m - w[0].p.distance_m;
+            let c = t1.cross(&t2);
+            let alpha = c.norm().atan2(t1.dot(&t2));
+            let omega = if c.norm() > 1e-300 {
+                c * (alpha / c.norm())
+            } else {
+                Vector3::zeros()
+            };
+            let tm = (t1 + t2).normalize();
+            let h = tm.cross(&up);
+            let n_h = if h.norm() > sin_3deg {
+                h.normalize()
+            } else {
+                // Near vertical: carry the last horizontal normal, made
+                // perpendicular to the axis.
+                let p = n_h_prev - tm * tm.dot(&n_h_prev);
+                if p.norm() > 1e-9 {
+                    p.normalize()
+                } else {
+                    n_h_prev
+                }
+            };
+            n_h_prev = n_h;
+            let n_v = n_h.cross(&tm);
+            (-omega.dot(&n_v) / ds, omega.dot(&n_h) / ds)
+        })
+        .collect()
+}
+
+/// Centred moving average over `half` steps either side (fewer at the ends).
+fn moving_average(x: &[(f64, f64)], half: usize) -> Vec<(f64, f64)> {
+    let n = x.len();
+    let mut ph = vec![0.0; n + 1];
+    let mut pv = vec![0.0; n + 1];
+    for (i, (h, v)) in x.iter().enumerate() {
+        ph[i + 1] = ph[i] + h;
+        pv[i + 1] = pv[i] + v;
+    }
+    (0..n)
+        .map(|i| {
+            let lo = i.saturating_sub(half);
+            let hi = (i + half + 1).min(n);
+            let m = (hi - lo) as f64;
+            ((ph[hi] - ph[lo]) / m, (pv[hi] - pv[lo]) / m)
+        })
+        .collect()
+}
+
+/// Window-averaged curvature at each grid point (mean of the steps around it).
+fn point_curvatures(grid: &[GridPoint], step_m: f64, window_m: f64) -> Vec<(f64, f64)> {
+    let steps = step_curvatures(grid);
+    if steps.is_empty() {
+        return vec![(0.0, 0.0); grid.len()];
+    }
+    let half = ((0.5 * window_m / step_m).round() as usize).max(1);
+    let avg = moving_average(&steps, half);
+    // Point i lies between steps i-1 and i.
+    (0..grid.len())
+        .map(|i| {
+            let a = avg[i.saturating_sub(1).min(avg.len() - 1)];
+            let b = avg[i.min(avg.len() - 1)];
+            (0.5 * (a.0 + b.0), 0.5 * (a.1 + b.1))
+        })
+        .collect()
+}
+
+fn with_curvature(grid: &[GridPoint], k: &[(f64, f64)], d_m: f64) -> Vec<CentrelinePoint> {
+    grid.iter()
+        .zip(k)
+        .map(|(g, &(kh, kv))| {
+            let kk = kh.hypot(kv);
+            CentrelinePoint {
+                curvature_h_per_m: kh,
+                curvature_v_per_m: kv,
+                curvature_per_m: kk,
+                strain_h: kh * d_m / 2.0,
+                strain_v: kv * d_m / 2.0,
+                strain: kk * d_m / 2.0,
+                ..g.p
+            }
+        })
+        .collect()
+}
+
+/// The centreline at chainages k·`step_m`, with window-averaged curvature and strain.
+pub fn centreline(samples: &[NavSample], step_m: f64, cfg: &BendConfig) -> Vec<CentrelinePoint> {
+    let grid = resample(samples, step_m);
+    let k = point_curvatures(&grid, step_m, cfg.window_m.max(step_m));
+    with_curvature(&grid, &k, cfg.outer_diameter_m)
+}
+
+/// Least-squares fit of a ramp a0 + Δ·clamp((s − s1)/(s2 − s1), 0, 1) to
+/// (s, a); returns (sum of squared residuals, a0, Δ).
+fn ramp_fit(s: &[f64], a: &[f64], s1: f64, s2: f64) -> (f64, f64, f64) {
+    let len = (s2 - s1).max(1e-6);
+    let (mut n, mut sg, mut sgg, mut sa, mut sga) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (&x, &y) in s.iter().zip(a) {
+        let g = ((x - s1) / len).clamp(0.0, 1.0);
+        n += 1.0;
+        sg += g;
+        sgg += g * g;
+        sa += y;
+        sga += g * y;
+    }
+    let det = n * sgg - sg * sg;
+    if det.abs() < 1e-12 {
+        return (f64::INFINITY, 0.0, 0.0);
+    }
+    let delta = (n * sga - sg * sa) / det;
+    let a0 = (sa - delta * sg) / n;
+    let sse = s
+        .iter()
+        .zip(a)
+        .map(|(&x, &y)| {
+            let g = ((x - s1) / len).clamp(0.0, 1.0);
+            (y - a0 - delta * g).powi(2)
+        })
+        .sum();
+    (sse, a0, delta)
+}
+
+/// Pattern search for the arc ends (s1, s2) minimising the ramp fit's residual.
+fn fit_arc(s: &[f64], a: &[f64], s1: f64, s2: f64, step_m: f64) -> (f64, f64) {
+    let (lo, hi) = (s[0], s[s.len() - 1]);
+    let mut best = (s1, s2);
+    let mut cost = ramp_fit(s, a, s1, s2).0;
+    let mut h = (0.25 * (s2 - s1)).max(4.0 * step_m);
+    while h > 1e-3 {
+        let mut improved = false;
+        for (d1, d2) in [(h, 0.0), (-h, 0.0), (0.0, h), (0.0, -h), (h, h), (-h, -h)] {
+            let c1 = (best.0 + d1).clamp(lo, hi);
+            let c2 = (best.1 + d2).clamp(lo, hi);
+            if c2 - c1 < 1e-3 {
+                continue;
+            }
+            let c = ramp_fit(s, a, c1, c2).0;
+            if c < cost {
+                cost = c;
+                best = (c1, c2);
+                improved = true;
+            }
+        }
+        if !improved {
+            h *= 0.5;
+        }
+    }
+    best
+}
+
+/// The bends of the run (see the module notes).
+pub fn bends(samples: &[NavSample], cfg: &BendConfig) -> Vec<Bend> {
+    let step = cfg.analysis_step_m;
+    let grid = resample(samples, step);
+    if grid.len() < 3 {
+        return vec![];
+    }
+    let steps = step_curvatures(&grid);
+    let half = ((0.5 * cfg.window_m / step).round() as usize).max(1);
+    let avg = moving_average(&steps, half);
+    let mag: Vec<f64> = avg.iter().map(|(h, v)| h.hypot(*v)).collect();
+    // Regions of steps [i0, i1) above the thresholds, with hysteresis; a
+    // region also ends where the averaged curvature vector reverses (an S of
+    // two back-to-back bends passes through zero between two samples).
+    let same_way = |a: usize, b: usize| avg[a].0 * avg[b].0 + avg[a].1 * avg[b].1 > 0.0;
+    let mut regions: Vec<(usize, usize)> = Vec::new();
+    let mut i = 0;
+    while i < mag.len() {
+        if mag[i] <= cfg.kappa_on_per_m {
+            i += 1;
+            continue;
+        }
+        let floor = regions.last().map_or(0, |r| r.1);
+        let mut i0 = i;
+        while i0 > floor && mag[i0 - 1] > cfg.kappa_off_per_m && same_way(i0 - 1, i0) {
+            i0 -= 1;
+        }
+        let mut i1 = i + 1;
+        while i1 < mag.len() && mag[i1] > cfg.kappa_off_per_m && same_way(i1 - 1, i1) {
+            i1 += 1;
+        }
+        regions.push((i0, i1));
+        i = i1;
+    }
+    // Accumulated horizontal and vertical turn at each grid point, rad.
+    let mut acc = vec![(0.0, 0.0); grid.len()];
+    for (j, (kh, kv)) in steps.iter().enumerate() {
+        let ds = grid[j + 1].p.distance_m - grid[j].p.distance_m;
+        acc[j + 1] = (acc[j].0 + kh * ds, acc[j].1 + kv * ds);
+    }
+    let d = cfg.outer_diameter_m;
+    let mut out = Vec::new();
+    for (r, &(i0, i1)) in regions.iter().enumerate() {
+        // Step j spans grid points j and j+1: the region spans points i0..=i1.
+        let (p0, p1) = (i0, i1.min(grid.len() - 1));
+        let angle_rad = {
+            let (t0, t1) = (grid[p0].t, grid[p1].t);
+            t0.cross(&t1).norm().atan2(t0.dot(&t1))
+        };
+        if angle_rad.to_degrees() < cfg.min_angle_deg {
+            continue;
+        }
+        let (ah, av) = (acc[p1].0 - acc[p0].0, acc[p1].1 - acc[p0].1);
+        // Fit window: the region plus margins, at most half-way to the neighbours.
+        let margin = (p1 - p0).max((5.0 / step) as usize);
+        let prev_end = if r > 0 { regions[r - 1].1 } else { 0 };
+        let next_start = regions.get(r + 1).map_or(grid.len() - 1, |x| x.0);
+        let f0 = p0
+            .saturating_sub(margin)
+            .max(prev_end + (p0.saturating_sub(prev_end)) / 2);
+        let f1 = (p1 + margin)
+            .min(next_start - next_start.saturating_sub(p1) / 2)
+            .min(grid.len() - 1);
+        let norm = ah.hypot(av).max(1e-12);
+        let (uh, uv) = (ah / norm, av / norm);
+        let s: Vec<f64> = (f0..=f1).map(|j| grid[j].p.distance_m).collect();
+        let a: Vec<f64> = (f0..=f1).map(|j| acc[j].0 * uh + acc[j].1 * uv).collect();
+        // Start from the half-maximum span of the averaged curvature.
+        let peak = mag[i0..i1].iter().cloned().fold(0.0, f64::max);
+        let above: Vec<usize> = (i0..i1).filter(|&j| mag[j] >= 0.5 * peak).collect();
+        let (j0, j1) = (above[0], above[above.len() - 1] + 1);
+        let (s1, s2) = fit_arc(
+            &s,
+            &a,
+            grid[j0].p.distance_m,
+            grid[j1.min(grid.len() - 1)].p.distance_m,
+            step,
+        );
+        let delta = ramp_fit(&s, &a, s1, s2).2;
+        let radius_m = (s2 - s1) / delta.abs().max(1e-12);
+        let direction = if av.abs() < COMBINED_SHARE * ah.abs() {
+            if ah > 0.0 {
+                BendDirection::Right
+            } else {
+                BendDirection::Left
+            }
+        } else if ah.abs() < COMBINED_SHARE * av.abs() {
+            if av > 0.0 {
+                BendDirection::Up
+            } else {
+                BendDirection::Down
+            }
+        } else {
+            BendDirection::Combined
+        };
+        let mid = &grid[(p0 + p1) / 2].p;
+        out.push(Bend {
+            start_m: s1,
+            end_m: s2,
+            angle_deg: angle_rad.to_degrees(),
+            angle_h_deg: ah.to_degrees(),
+            angle_v_deg: av.to_degrees(),
+            radius_m,
+            radius_d: radius_m / d,
+            direction,
+            kind: BendKind::from_radius(radius_m, d),
+            max_strain: peak * d / 2.0,
+            latitude_deg: mid.latitude_deg,
+            longitude_deg: mid.longitude_deg,
+            height_m: mid.height_m,
+        });
+    }
+    out
+}
+
+/// Indices of the points kept by Douglas-Peucker decimation with tolerance
+/// `tol_m` (3-D distance to the chord, local flat-Earth metres; ample for the
+/// chord lengths involved). The first and last points are always kept.
+pub fn decimate(points: &[CentrelinePoint], tol_m: f64) -> Vec<usize> {
+    let n = points.len();
+    if n <= 2 {
+        return (0..n).collect();
+    }
+    let p0 = &points[0];
+    let m_per_deg_lat = 111_320.0;
+    let m_per_deg_lon = m_per_deg_lat * p0.latitude_deg.to_radians().cos();
+    let xyz: Vec<Vector3<f64>> = points
+        .iter()
+        .map(|p| {
+            Vector3::new(
+                (p.longitude_deg - p0.longitude_deg) * m_per_deg_lon,
+                (p.latitude_deg - p0.latitude_deg) * m_per_deg_lat,
+                p.height_m - p0.height_m,
+            )
+        })
+        .collect();
+    let mut keep = vec![false; n];
+    keep[0] = true;
+    keep[n - 1] = true;
+    let mut stack = vec![(0usize, n - 1)];
+    while let Some((a, b)) = stack.pop() {
+        if b <= a + 1 {
+            continue;
+        }
+        let chord = xyz[b] - xyz[a];
+        let len = chord.norm();
+        let (mut worst, mut at) = (0.0, a);
+        for (i, p) in xyz.iter().enumerate().take(b).skip(a + 1) {
+            let v = p - xyz[a];
+            let d = if len > 0.0 {
+                v.cross(&chord).norm() / len
+            } else {
+                v.norm()
+            };
+            if d > worst {
+                worst = d;
+                at = i;
+            }
+        }
+        if worst > tol_m {
+            keep[at] = true;
+            stack.push((a, at));
+            stack.push((at, b));
+        }
+    }
+    (0..n).filter(|&i| keep[i]).collect()
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,315 @@
+use super::*;
+use crate::sim::rng::{Rng, Stream};
+use crate::sim::route::{self, Channel, Route, RoutePlan, TruthBend};
+
+/// Samples a route every `ds_m` (10 Hz at 3 m/s is 0.3 m) with attitude
+/// noise: the axis is tilted by a small random rotation, white `white_deg` per
+/// sample plus a first-order Gauss-Markov error of `gm_deg` with correlation
+/// length [`GM_LENGTH_M`]. The demo run's smoothed attitude error changes by
+/// 0.0003° (1 sigma) from one epoch to the next and is 0.015° (1 sigma) over
+/// the run; the tests below use 10 and 3 times that.
+fn sample(
+    heading: &Channel,
+    pitch: &Channel,
+    length_m: f64,
+    ds_m: f64,
+    white_deg: f64,
+    gm_deg: f64,
+    seed: u64,
+) -> Vec<NavSample> {
+    let mut rng = Rng::new(seed, Stream::Route);
+    let n = (length_m / ds_m) as usize;
+    let a = (-ds_m / GM_LENGTH_M).exp();
+    let q = (1.0 - a * a).sqrt() * gm_deg.to_radians();
+    let g0 = gm_deg.to_radians();
+    let mut gm = Vector3::new(rng.gauss(g0), rng.gauss(g0), rng.gauss(g0));
+    let w = white_deg.to_radians();
+    (0..=n)
+        .map(|k| {
+            let s = k as f64 * ds_m;
+            gm = gm * a + Vector3::new(rng.gauss(q), rng.gauss(q), rng.gauss(q));
+            let t = tangent(heading.eval(s).0.to_degrees(), pitch.eval(s).0.to_degrees());
+            // The axis turned by the small rotation vector gm + white noise (ENU).
+            let e = gm + Vector3::new(rng.gauss(w), rng.gauss(w), rng.gauss(w));
+            let tn = (t + e.cross(&t)).normalize();
+            let (h, p) = heading_pitch_deg(&tn);
+            NavSample {
+                t_ns: k as u64 * 100_000_000,
+                distance_m: s,
+                latitude_deg: 52.0 + s * 1e-5,
+                longitude_deg: 48.0,
+                height_m: 100.0,
+                heading_deg: h,
+                pitch_deg: p,
+                roll_deg: 10.0,
+                sigma_enu_m: [0.1, 0.2, 0.3],
+            }
+        })
+        .collect()
+}
+
+/// Correlation length of the slow attitude error of the test samples, m.
+const GM_LENGTH_M: f64 = 500.0;
+
+/// Slow attitude error of the test samples, 1 sigma deg (three times the demo run's).
+const GM_DEG: f64 = 0.05;
+
+fn cfg(d_m: f64) -> BendConfig {
+    BendConfig {
+        outer_diameter_m: d_m,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn circle_has_curvature_one_over_radius_and_strain_kappa_d_over_2() {
+    let mut h = Channel {
+        base_rad: 0.3,
+        arcs: vec![],
+    };
+    let end = h.add(100.0, 90f64.to_radians(), 50.0);
+    let samples = sample(&h, &Channel::default(), end + 100.0, 0.3, 0.0, 0.0, 1);
+    let c = BendConfig::default();
+    let line = centreline(&samples, 1.0, &c);
+    for p in line
+        .iter()
+        .filter(|p| p.distance_m > 103.0 && p.distance_m < end - 3.0)
+    {
+        // Inside the arc, away from the ramps: κ = 1/R; the chord between 0.3 m
+        // samples and the linear tangent interpolation err by O((ds/R)²) ≈ 4e-5.
+        assert!((p.curvature_h_per_m * 50.0 - 1.0).abs() < 1e-3, "{p:?}");
+        assert!(p.curvature_v_per_m.abs() < 1e-9, "{p:?}");
+        assert!((p.strain - p.curvature_per_m * 1.22 / 2.0).abs() < 1e-15);
+        assert!((p.strain_h - 1.22 / 2.0 / 50.0).abs() < 1e-5);
+    }
+    // Straight parts: zero to rounding.
+    for p in line.iter().filter(|p| p.distance_m < 98.0) {
+        assert!(p.curvature_per_m < 1e-9, "{p:?}");
+    }
+}
+
+#[test]
+fn left_turn_is_negative_and_vertical_sign_is_up() {
+    let mut h = Channel {
+        base_rad: 4.0,
+        arcs: vec![],
+    };
+    h.add(50.0, -20f64.to_radians(), 30.0);
+    let mut p = Channel::default();
+    p.add(150.0, 5f64.to_radians(), 200.0);
+    let samples = sample(&h, &p, 250.0, 0.3, 0.0, 0.0, 1);
+    let line = centreline(&samples, 1.0, &BendConfig::default());
+    let at = |d: f64| line.iter().find(|x| x.distance_m == d).unwrap();
+    assert!((at(55.0).curvature_h_per_m + 1.0 / 30.0).abs() < 1e-4);
+    assert!((at(160.0).curvature_v_per_m - 1.0 / 200.0).abs() < 1e-5);
+    let b = bends(&samples, &BendConfig::default());
+    assert_eq!(b.len(), 2, "{b:#?}");
+    assert_eq!(b[0].direction, BendDirection::Left);
+    assert_eq!(b[1].direction, BendDirection::Up);
+}
+
+#[test]
+fn u_crossing_through_vertical_has_no_horizontal_curvature() {
+    // Up 90° at 3 D, 4 m vertical, over, down: the tangent is vertical, where
+    // heading is undefined.
+    let r = 3.0 * 1.42;
+    let mut p = Channel::default();
+    let mut e = p.add(20.0, std::f64::consts::FRAC_PI_2, r);
+    e = p.add(e + 4.0, -std::f64::consts::FRAC_PI_2, r);
+    e = p.add(e + 20.0, -std::f64::consts::FRAC_PI_2, r);
+    e = p.add(e + 4.0, std::f64::consts::FRAC_PI_2, r);
+    let h = Channel {
+        base_rad: 1.0,
+        arcs: vec![],
+    };
+    let samples = sample(&h, &p, e + 20.0, 0.3, 0.0, 0.0, 1);
+    let line = centreline(&samples, 0.5, &BendConfig::default());
+    for x in &line {
+        assert!(x.curvature_h_per_m.abs() < 1e-6, "{x:?}");
+    }
+    let peak = line.iter().map(|x| x.curvature_v_per_m).fold(0.0, f64::max);
+    // 1 m window inside a 6.7 m constant-curvature arc: the peak is 1/R.
+    assert!((peak * r - 1.0).abs() < 0.01, "peak {peak}");
+    let b = bends(&samples, &BendConfig::default());
+    let dirs: Vec<_> = b.iter().map(|x| x.direction).collect();
+    use BendDirection::{Down, Up};
+    assert_eq!(dirs, [Up, Down, Down, Up], "{b:#?}");
+    for x in &b {
+        // 10 % for bends of 3 D to 10 D (the issue's induction-bend tolerance).
+        assert!((x.radius_m / r - 1.0).abs() < 0.10, "{x:?}");
+        assert!((x.angle_deg - 90.0).abs() < 0.5, "{x:?}");
+        assert_eq!(x.kind, BendKind::Induction);
+    }
+}
+
+#[test]
+fn resample_holds_the_step_and_skips_stalls() {
+    let mut s = sample(
+        &Channel::default(),
+        &Channel::default(),
+        100.0,
+        0.3,
+        0.0,
+        0.0,
+        1,
+    );
+    // The launch trap: 50 epochs standing at 0 with a different heading first.
+    let mut trap: Vec<NavSample> = (0..50)
+        .map(|k| NavSample {
+            t_ns: k,
+            distance_m: 0.0,
+            heading_deg: 90.0,
+            ..s[0]
+        })
+        .collect();
+    for x in &mut s {
+        x.t_ns += 1000;
+    }
+    // A stall with a slight backward chainage wobble.
+    s.insert(
+        200,
+        NavSample {
+            distance_m: s[199].distance_m - 0.01,
+            ..s[199]
+        },
+    );
+    trap.extend(s);
+    let line = centreline(&trap, 1.0, &BendConfig::default());
+    assert_eq!(line.len(), 100, "0..=99 m (the last sample is at 99.9 m)");
+    for (k, p) in line.iter().enumerate() {
+        assert_eq!(p.distance_m, k as f64);
+        // The trap's stale heading (90°) never leaks in.
+        assert!(p.heading_deg.abs() < 1e-9 || (p.heading_deg - 360.0).abs() < 1e-9);
+    }
+    assert_eq!(line[0].t_ns, 1000, "chainage 0 is the last standing epoch");
+}
+
+fn plan(seed: u64, length_m: f64, d_m: f64) -> Route {
+    let mut rng = Rng::new(seed, Stream::Route);
+    route::plan(
+        &RoutePlan {
+            length_m,
+            diameter_m: d_m,
+            launch_straight_m: 55.0,
+            hdd_depth_m: 20.0,
+        },
+        &mut rng,
+    )
+}
+
+/// Matches detected bends to truth arcs by overlap; checks completeness,
+/// no false bends, angle, radius, kind and direction. Returns the worst
+/// relative radius error per truth radius class (R/D rounded).
+fn check_against_truth(truth: &[TruthBend], found: &[Bend], d_m: f64) -> BTreeMap<u32, f64> {
+    let mut worst = BTreeMap::new();
+    let mut matched = vec![false; found.len()];
+    for t in truth.iter().filter(|t| t.angle_deg.abs() >= 2.0) {
+        let hits: Vec<usize> = (0..found.len())
+            .filter(|&i| found[i].start_m < t.end_m && found[i].end_m > t.start_m)
+            .collect();
+        assert_eq!(hits.len(), 1, "truth {t:?}: found {hits:?}");
+        let b = &found[hits[0]];
+        matched[hits[0]] = true;
+        let rel = b.radius_m / t.radius_m - 1.0;
+        let r_d = (t.radius_m / d_m).round() as u32;
+        // Issue 8: 5 % for field bends (40 D), 10 % for induction bends (5 D);
+        // the same 10 % for the 3 D U-crossing arcs, 5 % for elastic arcs.
+        let tol = if r_d <= 10 { 0.10 } else { 0.05 };
+        assert!(rel.abs() < tol, "truth {t:?}\nfound {b:?}");
+        let e = worst.entry(r_d).or_insert(0.0f64);
+        *e = e.max(rel.abs());
+        // The angle is exact but for the attitude noise: 0.003° per sample at
+        // each end, and the change of the slow error over the arc (4 sigma).
+        let len_m = t.end_m - t.start_m;
+        let tol_deg = 0.02 + 4.0 * GM_DEG * (2.0 * (1.0 - (-len_m / GM_LENGTH_M).exp())).sqrt();
+        assert!(
+            (b.angle_deg - t.angle_deg.abs()).abs() < tol_deg,
+            "truth {t:?}\nfound {b:?}"
+        );
+        let (dir, part) = if t.vertical {
+            (
+                if t.angle_deg > 0.0 {
+                    BendDirection::Up
+                } else {
+                    BendDirection::Down
+                },
+                b.angle_v_deg,
+            )
+        } else {
+            (
+                if t.angle_deg > 0.0 {
+                    BendDirection::Right
+                } else {
+                    BendDirection::Left
+                },
+                b.angle_h_deg,
+            )
+        };
+        assert_eq!(b.direction, dir, "{t:?} {b:?}");
+        assert!((part - t.angle_deg).abs() < tol_deg, "{t:?} {b:?}");
+        assert_eq!(
+            b.kind,
+            BendKind::from_radius(t.radius_m, d_m),
+            "{t:?} {b:?}"
+        );
+    }
+    for (b, m) in found.iter().zip(&matched) {
+        assert!(m, "false bend {b:?}");
+    }
+    worst
+}
+
+use std::collections::BTreeMap;
+
+#[test]
+fn simulator_routes_every_bend_found_with_its_radius() {
+    let d = 1.42;
+    for seed in [1, 2, 3] {
+        let r = plan(seed, 12_000.0, d);
+        let truth = r.bends();
+        let kinds: Vec<_> = r.features.iter().map(|f| f.kind).collect();
+        assert!(kinds.contains(&route::FeatureKind::HddCrossing));
+        assert!(kinds.contains(&route::FeatureKind::UCrossing));
+        let samples = sample(&r.heading, &r.pitch, r.length_m, 0.3, 0.003, GM_DEG, seed);
+        let found = bends(&samples, &cfg(d));
+        let worst = check_against_truth(&truth, &found, d);
+        eprintln!(
+            "seed {seed}: {} truth arcs, {} bends; worst |radius error| by R/D: {worst:?}",
+            truth.len(),
+            found.len()
+        );
+    }
+}
+
+#[test]
+fn straight_pipe_with_noise_has_no_bends() {
+    let h = Channel {
+        base_rad: 2.0,
+        arcs: vec![],
+    };
+    for seed in 1..=3 {
+        // 20 km, noise ten times the demo run's, plus a 0.03° step in heading
+        // (what a marker correction does to the smoothed solution).
+        let mut s = sample(&h, &Channel::default(), 20_000.0, 0.3, 0.003, GM_DEG, seed);
+        for x in s.iter_mut().skip(30_000) {
+            x.heading_deg += 0.03;
+        }
+        let b = bends(&s, &cfg(1.22));
+        assert!(b.is_empty(), "{b:#?}");
+        let line = centreline(&s, 1.0, &cfg(1.22));
+        let kmax = line.iter().map(|p| p.curvature_per_m).fold(0.0, f64::max);
+        // The step shows in the listing (0.03° over the 1 m window is 5e-4 1/m),
+        // the noise alone stays below the 1.5e-4 1/m detection threshold.
+        assert!(kmax < 1e-3, "max curvature {kmax}");
+    }
+}
+
+#[test]
+fn kinds_by_radius_in_diameters() {
+    let d = 1.0;
+    assert_eq!(BendKind::from_radius(1.5, d), BendKind::Elbow);
+    assert_eq!(BendKind::from_radius(3.0, d), BendKind::Induction);
+    assert_eq!(BendKind::from_radius(5.0, d), BendKind::Induction);
+    assert_eq!(BendKind::from_radius(40.0, d), BendKind::FieldBend);
+    assert_eq!(BendKind::from_radius(400.0, d), BendKind::Elastic);
+}
