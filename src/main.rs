@@ -111,6 +111,39 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// GIS deliverables of a processed run: the centreline listing (csv), the bend list
+    /// (bends), or the centreline, markers and bends as GeoJSON or KML.
+    Export {
+        /// The processed run (with /nav/smoothed, e.g. RUN.nav.mcap).
+        solution: PathBuf,
+        /// What to write.
+        #[arg(long, value_enum)]
+        format: pignav::cmd::export::Format,
+        /// Output file (never the input; an existing file only with --force).
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Distance step of the centreline listing, m.
+        #[arg(long, default_value_t = 1.0, value_parser = positive_m)]
+        step_m: f64,
+        /// Pipe outer diameter for strain and bend kinds, m [default: the run's
+        /// `pipe.outer_diameter_m` metadata, else 1.22 (48")].
+        #[arg(long, value_parser = positive_m)]
+        outer_diameter_m: Option<f64>,
+        /// Replace an existing output file.
+        #[arg(long)]
+        force: bool,
+        /// No summary line on stderr.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+}
+
+/// A length option: a finite number of metres above zero.
+fn positive_m(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("`{s}` is not a positive number of metres")),
+    }
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -201,6 +234,34 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("{}", serde_json::to_string(&e)?);
             } else {
                 print!("{}", e.table());
+            }
+        }
+        Command::Export {
+            solution,
+            format,
+            output,
+            step_m,
+            outer_diameter_m,
+            force,
+            quiet,
+        } => {
+            let opts = pignav::cmd::export::ExportOptions {
+                format,
+                step_m,
+                outer_diameter_m,
+                force,
+            };
+            let s = pignav::cmd::export::export(&solution, &output, &opts)?;
+            if !quiet {
+                eprintln!(
+                    "export: {} points over {:.3} km, {} bends (D = {} m), {} markers -> {}",
+                    s.points,
+                    s.length_m / 1000.0,
+                    s.bends,
+                    s.outer_diameter_m,
+                    s.markers,
+                    s.output.display()
+                );
             }
         }
     }

@@ -1,0 +1,522 @@
+//! `pignav export` through the CLI on the processed demo fixture: the CSV
+//! columns and step, the bend list against the simulator's route, GeoJSON and
+//! KML structure, and the refusals.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use common::{ok, pignav};
+use pignav::sim::{SimConfig, Simulator};
+use serde_json::Value;
+
+const COLUMNS: [&str; 17] = [
+    "distance_m",
+    "timestamp_ns",
+    "latitude_deg",
+    "longitude_deg",
+    "height_m",
+    "heading_deg",
+    "pitch_deg",
+    "roll_deg",
+    "sigma_east_m",
+    "sigma_north_m",
+    "sigma_up_m",
+    "curvature_h_per_m",
+    "curvature_v_per_m",
+    "curvature_per_m",
+    "strain_h",
+    "strain_v",
+    "strain",
+];
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/demo")
+        .join(name)
+}
+
+/// The demo fixture processed once into a temporary directory.
+fn processed() -> &'static Path {
+    static OUT: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &OUT.get_or_init(|| {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("demo.nav.mcap");
+        ok(&[
+            "process",
+            fixture("run.mcap").to_str().unwrap(),
+            "--markers",
+            fixture("markers.csv").to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "-q",
+        ]);
+        (tmp, out)
+    })
+    .1
+}
+
+fn export(format: &str, extra: &[&str]) -> (tempfile::TempDir, PathBuf) {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join(format!("out.{format}"));
+    let mut args = vec![
+        "export",
+        processed().to_str().unwrap(),
+        "--format",
+        format,
+        "-o",
+        out.to_str().unwrap(),
+        "-q",
+    ];
+    args.extend_from_slice(extra);
+    ok(&args);
+    (tmp, out)
+}
+
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let mut r = csv::Reader::from_path(path).unwrap();
+    let header = r.headers().unwrap().iter().map(String::from).collect();
+    let rows = r
+        .records()
+        .map(|x| x.unwrap().iter().map(String::from).collect())
+        .collect();
+    (header, rows)
+}
+
+fn survey_ids() -> Vec<String> {
+    let mut r = csv::Reader::from_path(fixture("markers.csv")).unwrap();
+    r.records().map(|x| x.unwrap()[0].to_string()).collect()
+}
+
+#[test]
+fn csv_has_the_documented_columns_and_the_step() {
+    for (step, extra) in [(1.0, vec![]), (2.5, vec!["--step-m", "2.5"])] {
+        let (_t, out) = export("csv", &extra);
+        let (header, rows) = read_csv(&out);
+        assert_eq!(header, COLUMNS);
+        let f = |r: &Vec<String>, c: &str| -> f64 {
+            r[COLUMNS.iter().position(|x| *x == c).unwrap()]
+                .parse()
+                .unwrap()
+        };
+        // The fixture route is 2000 m; the smoothed chainage ends within the
+        // odometer scale error (0.2 %, 4 m) of it.
+        let last = f(rows.last().unwrap(), "distance_m");
+        assert!((last - 2000.0).abs() < 6.0, "ends at {last}");
+        assert_eq!(rows.len(), (last / step) as usize + 1);
+        let mut prev_t = 0u64;
+        for (k, r) in rows.iter().enumerate() {
+            // Exactly k·step (printed to the mm).
+            assert!((f(r, "distance_m") - k as f64 * step).abs() < 1e-9);
+            let t: u64 = r[1].parse().unwrap();
+            assert!(t >= prev_t, "time runs forward with distance");
+            prev_t = t;
+            // Near the fixture's launch point (52° N, 48° E), 2 km route.
+            assert!((f(r, "latitude_deg") - 52.0).abs() < 0.03);
+            assert!((f(r, "longitude_deg") - 48.0).abs() < 0.05);
+            let h = f(r, "heading_deg");
+            assert!((0.0..360.0).contains(&h));
+            assert!(f(r, "pitch_deg").abs() <= 90.0);
+            for c in ["sigma_east_m", "sigma_north_m", "sigma_up_m"] {
+                let s = f(r, c);
+                // The smoother's 1-sigma is positive and below a few metres here.
+                assert!(s > 0.0 && s < 5.0, "{c} {s}");
+            }
+            // Strain is curvature × D / 2 with D = 1.42 m from the run metadata
+            // (both printed to 7 significant digits).
+            for (k, e) in [
+                ("curvature_h_per_m", "strain_h"),
+                ("curvature_v_per_m", "strain_v"),
+                ("curvature_per_m", "strain"),
+            ] {
+                let want = f(r, k) * 1.42 / 2.0;
+                assert!(
+                    (f(r, e) - want).abs() <= 1e-6 * want.abs() + 1e-12,
+                    "{e} at {k}"
+                );
+            }
+            let (kh, kv) = (f(r, "curvature_h_per_m"), f(r, "curvature_v_per_m"));
+            assert!((kh.hypot(kv) - f(r, "curvature_per_m")).abs() < 1e-6 * kh.hypot(kv) + 1e-12);
+        }
+    }
+}
+
+/// The fixture's route, planned again by the simulator from its recipe
+/// (fixtures/demo/README.md; the route depends on seed, length and pipe only).
+fn fixture_route_bends() -> Vec<pignav::sim::route::TruthBend> {
+    let cfg = SimConfig {
+        length_km: 2.0,
+        seed: 1,
+        ..SimConfig::default()
+    };
+    let sim = Simulator::new(&cfg).unwrap();
+    // Guard: the same route as the committed fixture's errors.json.
+    let drawn: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture("errors.json")).unwrap()).unwrap();
+    let starts: Vec<f64> = drawn["route_features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["start_m"].as_f64().unwrap())
+        .collect();
+    let mine: Vec<f64> = sim.route().features.iter().map(|f| f.start_m).collect();
+    // (to 1e-9 m: the fixture was written by an earlier build whose rounding
+    // differed in the last digit)
+    assert_eq!(starts.len(), mine.len());
+    for (a, b) in starts.iter().zip(&mine) {
+        assert!(
+            (a - b).abs() < 1e-9,
+            "the simulator no longer plans the fixture's route"
+        );
+    }
+    sim.route().bends()
+}
+
+#[test]
+fn bend_list_matches_the_simulated_route() {
+    let (_t, out) = export("bends", &[]);
+    let (header, rows) = read_csv(&out);
+    let col = |c: &str| header.iter().position(|x| x == c).unwrap();
+    let num = |r: &Vec<String>, c: &str| -> f64 { r[col(c)].parse().unwrap() };
+    let truth = fixture_route_bends();
+    assert!(truth.len() >= 10, "{truth:?}");
+    let mut used = vec![false; rows.len()];
+    for t in truth.iter().filter(|t| t.angle_deg.abs() >= 2.0) {
+        // The output chainage runs up to 3.2 m ahead of the truth's at 2 km
+        // (odometer scale error): match by the bend's middle within 5 m.
+        let hits: Vec<usize> = (0..rows.len())
+            .filter(|&i| {
+                let mid = 0.5 * (num(&rows[i], "start_m") + num(&rows[i], "end_m"));
+                mid > t.start_m - 5.0 && mid < t.end_m + 5.0
+            })
+            .collect();
+        assert_eq!(hits.len(), 1, "truth {t:?}: rows {hits:?}");
+        let r = &rows[hits[0]];
+        used[hits[0]] = true;
+        let rel = num(r, "radius_m") / t.radius_m - 1.0;
+        let r_d = t.radius_m / 1.42;
+        // Issue 8: 5 % for field bends (40 D), 10 % for induction bends (5 D);
+        // 5 % for the 400 D slopes too.
+        let tol = if r_d < 15.0 { 0.10 } else { 0.05 };
+        eprintln!(
+            "truth {:>7.1}..{:>7.1} m {:>7.2} deg R {:>6.1} m ({:>3.0} D): found R {:>7.2} m, angle {:>7.2} deg, {} {}; radius error {:+.2} %",
+            t.start_m,
+            t.end_m,
+            t.angle_deg,
+            t.radius_m,
+            r_d,
+            num(r, "radius_m"),
+            num(r, "angle_deg"),
+            r[col("kind")],
+            r[col("direction")],
+            100.0 * rel
+        );
+        assert!(rel.abs() < tol, "truth {t:?}: row {r:?}");
+        // The smoothed heading is good to 0.015° here (BENCHMARKS); allow 0.1°.
+        assert!(
+            (num(r, "angle_deg") - t.angle_deg.abs()).abs() < 0.1,
+            "{t:?} {r:?}"
+        );
+        let want = match (t.vertical, t.angle_deg > 0.0) {
+            (false, true) => "right",
+            (false, false) => "left",
+            (true, true) => "up",
+            (true, false) => "down",
+        };
+        assert_eq!(r[col("direction")], want, "{t:?}");
+        let kind = if r_d < 15.0 {
+            "induction"
+        } else if r_d < 100.0 {
+            "field_bend"
+        } else {
+            "elastic"
+        };
+        assert_eq!(r[col("kind")], kind, "{t:?}");
+    }
+    for (r, u) in rows.iter().zip(&used) {
+        assert!(u, "false bend {r:?}");
+    }
+}
+
+fn positions(geom: &Value) -> Vec<[f64; 3]> {
+    geom["coordinates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            let a = p.as_array().unwrap();
+            assert!(a.len() == 2 || a.len() == 3, "a position is 2 or 3 numbers");
+            let lon = a[0].as_f64().unwrap();
+            let lat = a[1].as_f64().unwrap();
+            assert!((-180.0..=180.0).contains(&lon) && (-90.0..=90.0).contains(&lat));
+            [lon, lat, a.get(2).map_or(0.0, |h| h.as_f64().unwrap())]
+        })
+        .collect()
+}
+
+/// Local metres (flat Earth about 52° N) from lon/lat/h.
+fn local_m(p: [f64; 3]) -> [f64; 3] {
+    let m = 111_320.0;
+    [
+        (p[0] - 48.0) * m * 52f64.to_radians().cos(),
+        (p[1] - 52.0) * m,
+        p[2],
+    ]
+}
+
+fn seg_dist(p: [f64; 3], a: [f64; 3], b: [f64; 3]) -> f64 {
+    let d: Vec<f64> = (0..3).map(|i| b[i] - a[i]).collect();
+    let v: Vec<f64> = (0..3).map(|i| p[i] - a[i]).collect();
+    let dd: f64 = d.iter().map(|x| x * x).sum();
+    let w = if dd > 0.0 {
+        (v.iter().zip(&d).map(|(x, y)| x * y).sum::<f64>() / dd).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (0..3)
+        .map(|i| (v[i] - w * d[i]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+#[test]
+fn geojson_is_a_feature_collection_with_line_markers_and_bends() {
+    let (_t, out) = export("geojson", &[]);
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(v["type"], "FeatureCollection");
+    let features = v["features"].as_array().unwrap();
+    for f in features {
+        assert_eq!(f["type"], "Feature");
+        assert!(f["properties"].is_object());
+        let g = &f["geometry"];
+        match g["type"].as_str().unwrap() {
+            "Point" => {
+                let c = g["coordinates"].as_array().unwrap();
+                assert!(c.len() == 2 || c.len() == 3);
+                assert!(c.iter().all(Value::is_number));
+            }
+            "LineString" => assert!(positions(g).len() >= 2, "RFC 7946 §3.1.4"),
+            t => panic!("unexpected geometry {t}"),
+        }
+    }
+    let kind = |k: &str| -> Vec<&Value> {
+        features
+            .iter()
+            .filter(|f| f["properties"]["feature"] == k)
+            .collect()
+    };
+    // The centreline: decimated, yet every 1 m CSV point lies within the 0.1 m
+    // tolerance of it (plus 1 mm for the printed precision).
+    let line = kind("centreline");
+    assert_eq!(line.len(), 1);
+    let poly: Vec<[f64; 3]> = positions(&line[0]["geometry"])
+        .into_iter()
+        .map(local_m)
+        .collect();
+    let (_t2, csv_out) = export("csv", &[]);
+    let (_, rows) = read_csv(&csv_out);
+    assert!(
+        poly.len() < rows.len() / 2,
+        "decimated: {} of {}",
+        poly.len(),
+        rows.len()
+    );
+    let mut seg = 0;
+    for r in &rows {
+        let p = local_m([
+            r[3].parse().unwrap(),
+            r[2].parse().unwrap(),
+            r[4].parse().unwrap(),
+        ]);
+        // Points come in order; search the current and next few segments.
+        let (best_i, best) = (seg..(seg + 50).min(poly.len() - 1))
+            .map(|i| (i, seg_dist(p, poly[i], poly[i + 1])))
+            .fold((seg, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
+        assert!(best < 0.101, "point at {} m is {best} m off the line", r[0]);
+        seg = best_i;
+    }
+    // Markers: every survey point with its verdict; used markers have a residual.
+    let markers = kind("marker");
+    let ids: Vec<&str> = markers
+        .iter()
+        .map(|m| m["properties"]["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, survey_ids());
+    for m in &markers {
+        let p = &m["properties"];
+        let verdict = p["verdict"].as_str().unwrap();
+        assert!(!verdict.is_empty(), "{m}");
+        if verdict == "used" {
+            assert!(p["residual_e_m"].is_number() && p["distance_m"].is_number());
+        }
+    }
+    assert!(markers.iter().any(|m| m["properties"]["verdict"] == "used"));
+    // Bends: the same list as the bend export.
+    let (_t3, bends_out) = export("bends", &[]);
+    let (_, brows) = read_csv(&bends_out);
+    let bends = kind("bend");
+    assert_eq!(bends.len(), brows.len());
+    for (b, r) in bends.iter().zip(&brows) {
+        let start: f64 = r[0].parse().unwrap();
+        assert!((b["properties"]["start_m"].as_f64().unwrap() - start).abs() < 1e-3);
+        assert!(b["properties"]["radius_m"].is_number());
+    }
+}
+
+#[test]
+fn kml_parses_with_line_markers_and_bends() {
+    let (_t, out) = export("kml", &[]);
+    let text = std::fs::read_to_string(&out).unwrap();
+    let doc = roxmltree::Document::parse(&text).expect("well-formed XML");
+    let kml_ns = "http://www.opengis.net/kml/2.2";
+    assert_eq!(doc.root_element().tag_name().name(), "kml");
+    assert_eq!(doc.root_element().tag_name().namespace(), Some(kml_ns));
+    let folders: Vec<_> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name((kml_ns, "Folder")))
+        .collect();
+    let names: Vec<&str> = folders
+        .iter()
+        .map(|f| {
+            f.children()
+                .find(|n| n.has_tag_name((kml_ns, "name")))
+                .unwrap()
+                .text()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(names, ["Centreline", "Markers", "Bends"]);
+    fn placemarks<'a, 'i>(f: &roxmltree::Node<'a, 'i>) -> Vec<roxmltree::Node<'a, 'i>> {
+        f.children()
+            .filter(|n| n.has_tag_name(("http://www.opengis.net/kml/2.2", "Placemark")))
+            .collect()
+    }
+    let coords = |n: &roxmltree::Node| -> Vec<[f64; 3]> {
+        n.descendants()
+            .find(|x| x.has_tag_name((kml_ns, "coordinates")))
+            .unwrap()
+            .text()
+            .unwrap()
+            .split_whitespace()
+            .map(|t| {
+                let v: Vec<f64> = t.split(',').map(|x| x.parse().unwrap()).collect();
+                assert_eq!(v.len(), 3, "lon,lat,alt");
+                [v[0], v[1], v[2]]
+            })
+            .collect()
+    };
+    // The centreline: one LineString with absolute altitudes, the same points
+    // as the GeoJSON line.
+    let line = placemarks(&folders[0]);
+    assert_eq!(line.len(), 1);
+    let mode = line[0]
+        .descendants()
+        .find(|x| x.has_tag_name((kml_ns, "altitudeMode")))
+        .unwrap();
+    assert_eq!(mode.text(), Some("absolute"));
+    let pts = coords(&line[0]);
+    let (_t2, gj) = export("geojson", &[]);
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&gj).unwrap()).unwrap();
+    let gline = positions(&v["features"][0]["geometry"]);
+    assert_eq!(pts.len(), gline.len());
+    for (a, b) in pts.iter().zip(&gline) {
+        // Both printed to 1e-9 deg and 1 mm.
+        assert!((a[0] - b[0]).abs() < 2e-9 && (a[1] - b[1]).abs() < 2e-9);
+        assert!((a[2] - b[2]).abs() < 2e-3);
+        // Heights near the fixture's 100 m launch height (the route's slopes
+        // and an HDD-free 2 km keep it within ±40 m).
+        assert!((a[2] - 100.0).abs() < 40.0);
+    }
+    let marks = placemarks(&folders[1]);
+    let ids: Vec<&str> = marks
+        .iter()
+        .map(|m| {
+            m.children()
+                .find(|n| n.has_tag_name((kml_ns, "name")))
+                .unwrap()
+                .text()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(ids, survey_ids());
+    for m in &marks {
+        assert_eq!(coords(m).len(), 1);
+    }
+    let (_t3, bends_out) = export("bends", &[]);
+    let (_, brows) = read_csv(&bends_out);
+    let bends = placemarks(&folders[2]);
+    assert_eq!(bends.len(), brows.len());
+    for b in &bends {
+        assert!(coords(b).len() >= 2);
+    }
+}
+
+#[test]
+fn refusals_and_errors_name_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The raw run has no /nav/smoothed: exit 1, naming the file and the topic.
+    let out = tmp.path().join("x.csv");
+    let run = fixture("run.mcap");
+    let o = pignav(&[
+        "export",
+        run.to_str().unwrap(),
+        "--format",
+        "csv",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("/nav/smoothed") && err.contains("run.mcap"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    // Never the input itself, even with --force.
+    let input = processed().to_str().unwrap();
+    let o = pignav(&["export", input, "--format", "csv", "-o", input, "--force"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        processed().metadata().unwrap().len() > 1_000_000,
+        "input intact"
+    );
+    // An existing output only with --force.
+    std::fs::write(&out, "keep me").unwrap();
+    let args = [
+        "export",
+        input,
+        "--format",
+        "csv",
+        "-o",
+        out.to_str().unwrap(),
+        "-q",
+    ];
+    let o = pignav(&args);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "keep me");
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    ok(&forced);
+    let first = std::fs::read(&out).unwrap();
+    assert!(first.starts_with(b"distance_m,"));
+    // Deterministic: the same input and flags give the same bytes.
+    ok(&forced);
+    assert_eq!(std::fs::read(&out).unwrap(), first);
+    // No temporary files left beside the output.
+    let left: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().collect();
+    assert_eq!(left.len(), 1);
+    // A step of zero is a usage error.
+    let o = pignav(&[
+        "export",
+        input,
+        "--format",
+        "csv",
+        "-o",
+        out.to_str().unwrap(),
+        "--step-m",
+        "0",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+}
