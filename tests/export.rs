@@ -520,3 +520,46 @@ fn refusals_and_errors_name_the_file() {
     ]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+#[test]
+fn curvature_channel_of_process_matches_the_csv() {
+    use pignav::io::{IndexedMessages, Order};
+    let mut msgs = Vec::new();
+    for m in IndexedMessages::open(processed(), &["/nav/curvature"], None, Order::Forward).unwrap()
+    {
+        let m = m.unwrap();
+        let c: pignav::msg::CurvatureSample = m.decode().unwrap();
+        // Contract §1: log time equals the message's timestamp.
+        assert_eq!(m.log_time_ns, c.timestamp_ns);
+        msgs.push(c);
+    }
+    let (_t, out) = export("csv", &[]);
+    let (_, rows) = read_csv(&out);
+    // One message per metre, the same chainages, times and values as the
+    // export (both from /nav/smoothed; the CSV prints 7 significant digits).
+    assert_eq!(msgs.len(), rows.len());
+    for (c, r) in msgs.iter().zip(&rows) {
+        let f = |i: usize| -> f64 { r[i].parse().unwrap() };
+        assert!((c.distance_m - f(0)).abs() < 1e-9);
+        assert_eq!(c.timestamp_ns.to_string(), r[1]);
+        assert_eq!(c.outer_diameter_m, 1.42, "from the run metadata");
+        for (v, i) in [
+            (c.curvature_h_per_m, 11),
+            (c.curvature_v_per_m, 12),
+            (c.curvature_per_m, 13),
+            (c.strain_h, 14),
+            (c.strain_v, 15),
+            (c.strain, 16),
+        ] {
+            assert!(
+                (v - f(i)).abs() <= 1e-6 * v.abs() + 1e-15,
+                "{v} vs {}",
+                r[i]
+            );
+        }
+    }
+    // Bends show in it: the 5 D induction bends of the fixture (R = 7.1 m)
+    // peak near 1/R (1 m average inside arcs of 4-10 m).
+    let peak = msgs.iter().map(|c| c.curvature_per_m).fold(0.0, f64::max);
+    assert!((peak * 7.1 - 1.0).abs() < 0.1, "peak curvature {peak} 1/m");
+}

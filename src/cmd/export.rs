@@ -21,7 +21,7 @@ use anyhow::{Context, Result, bail};
 use serde_json::{Value, json};
 
 use crate::earth::{Geodetic, geodetic_at_enu};
-use crate::io::{IndexedMessages, Order, ensure_distinct, read_metadata, read_summary};
+use crate::io::{IndexedMessages, Order, ensure_distinct, read_summary};
 use crate::msg::{MarkerResidual, NavState};
 use crate::report::centreline::{
     Bend, BendConfig, CentrelinePoint, NavSample, bends, centreline, decimate,
@@ -36,9 +36,7 @@ pub enum Format {
     Kml,
 }
 
-/// Outer diameter when neither `--outer-diameter-m` nor the run metadata
-/// (`pipe.outer_diameter_m`) gives one: 48" (1219 mm) pipe.
-pub const DEFAULT_OUTER_DIAMETER_M: f64 = 1.22;
+pub use crate::pipeline::curvature::DEFAULT_OUTER_DIAMETER_M;
 
 /// Decimation tolerance of the GeoJSON and KML centreline, m.
 pub const LINE_TOLERANCE_M: f64 = 0.1;
@@ -79,21 +77,6 @@ struct Marker {
     residual_enu_m: Option<[f64; 3]>,
     /// lon, lat deg, height m.
     position: Option<[f64; 3]>,
-}
-
-fn sample_of(s: &NavState) -> NavSample {
-    let sg = s.position_sigma_enu.unwrap_or_default();
-    NavSample {
-        t_ns: s.timestamp_ns,
-        distance_m: s.distance_m,
-        latitude_deg: s.latitude_deg,
-        longitude_deg: s.longitude_deg,
-        height_m: s.height_m,
-        heading_deg: s.heading_deg,
-        pitch_deg: s.pitch_deg,
-        roll_deg: s.roll_deg,
-        sigma_enu_m: [sg.x, sg.y, sg.z],
-    }
 }
 
 /// The verdict word of a `/nav/markers` message (as on `/nav/route`).
@@ -506,15 +489,12 @@ pub fn export(input: &Path, output: &Path, opts: &ExportOptions) -> Result<Expor
     }
     let d_m = match opts.outer_diameter_m {
         Some(d) => d,
-        None => read_metadata(input, "pignav.run")?
-            .and_then(|m| m.get("pipe.outer_diameter_m").and_then(|v| v.parse().ok()))
-            .filter(|d: &f64| d.is_finite() && *d > 0.0)
-            .unwrap_or(DEFAULT_OUTER_DIAMETER_M),
+        None => crate::pipeline::curvature::run_outer_diameter_m(input)?,
     };
     let mut samples = Vec::new();
     for m in IndexedMessages::open(input, &["/nav/smoothed"], None, Order::Forward)? {
         let s: NavState = m?.decode()?;
-        samples.push(sample_of(&s));
+        samples.push(NavSample::from(&s));
     }
     if samples.is_empty() {
         bail!("{}: topic /nav/smoothed has no messages", input.display());

@@ -8,7 +8,8 @@ pub mod pb {
 }
 
 pub use pb::{
-    ImuSample, MarkerPass, MarkerResidual, NavState, OdometerSample, Quaternion, Vector3,
+    CurvatureSample, ImuSample, MarkerPass, MarkerResidual, NavState, OdometerSample, Quaternion,
+    Vector3,
 };
 
 /// Binary FileDescriptorSet of every `pignav.v1` file (imports included).
@@ -46,7 +47,8 @@ pignav_schema!(
     OdometerSample,
     MarkerPass,
     NavState,
-    MarkerResidual
+    MarkerResidual,
+    CurvatureSample
 );
 
 macro_rules! foxglove_schema {

@@ -11,5 +11,6 @@ mod graph;
 
 pub use graph::{DownstreamGone, Emitter, Graph, Packet, Port, Sink, Source, Stage, StageStats};
 
+pub mod curvature;
 pub mod mcap_stages;
 pub mod process;

@@ -1305,6 +1305,7 @@ fn write_output(
     let ch_smoothed = writer.channel::<msg::NavState>("/nav/smoothed")?;
     let ch_fix = writer.channel::<LocationFix>("/nav/fix")?;
     let ch_pose = writer.channel::<PoseInFrame>("/nav/pose")?;
+    let mut curvature = super::curvature::CurvatureChannel::open(&mut writer, input)?;
     let ch_diag = if opts.diagnostics {
         Some((
             writer.channel::<msg::NavState>("/nav/forward")?,
@@ -1351,7 +1352,9 @@ fn write_output(
      -> Result<()> {
         let s = &p.state;
         let t = s.t_ns;
-        writer.write(&ch_smoothed, t, &nav_msg(p, with_sigma))?;
+        let nav = nav_msg(p, with_sigma);
+        writer.write(&ch_smoothed, t, &nav)?;
+        curvature.push(writer, &nav)?;
         if let (Some((cf, cb)), Some((f, b))) = (&ch_diag, diag) {
             writer.write(cf, t, &nav_msg(f, true))?;
             writer.write(cb, t, &nav_msg(b, true))?;
@@ -1465,6 +1468,7 @@ fn write_output(
             p.state.pos.lat_rad.to_degrees(),
         ));
     }
+    curvature.finish(&mut writer)?;
 
     // /nav/markers: every surveyed point, with its residual against the solution.
     let mut outcomes: Vec<&MarkerOutcome> = fwd_done.outcomes.iter().collect();

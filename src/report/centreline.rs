@@ -27,6 +27,8 @@
 //! (a ramp from a0 to a0 + Δ between s1 and s2): R = (s2 − s1) / |Δ|. The
 //! fit uses the unsmoothed angles, so the window does not widen the arc.
 
+use std::collections::VecDeque;
+
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -44,6 +46,23 @@ pub struct NavSample {
     pub roll_deg: f64,
     /// 1-sigma position uncertainty East, North, Up, m.
     pub sigma_enu_m: [f64; 3],
+}
+
+impl From<&crate::msg::NavState> for NavSample {
+    fn from(s: &crate::msg::NavState) -> Self {
+        let sg = s.position_sigma_enu.unwrap_or_default();
+        Self {
+            t_ns: s.timestamp_ns,
+            distance_m: s.distance_m,
+            latitude_deg: s.latitude_deg,
+            longitude_deg: s.longitude_deg,
+            height_m: s.height_m,
+            heading_deg: s.heading_deg,
+            pitch_deg: s.pitch_deg,
+            roll_deg: s.roll_deg,
+            sigma_enu_m: [sg.x, sg.y, sg.z],
+        }
+    }
 }
 
 /// A point of the resampled centreline. Curvatures in rad/m (1/m), strains
@@ -265,140 +284,252 @@ fn interpolate(a: &NavSample, b: &NavSample, d_m: f64) -> GridPoint {
     }
 }
 
-/// Resamples time-ordered samples at chainages k·step (k ≥ 0, within the
-/// run). The chainage is made non-decreasing; while it stands still (launch
-/// trap, stalls) the latest sample stands for it.
-fn resample(samples: &[NavSample], step_m: f64) -> Vec<GridPoint> {
-    let mut out = Vec::new();
-    let mut prev: Option<NavSample> = None;
-    let mut k: u64 = 0;
-    for s in samples {
-        let Some(a) = prev else {
-            k = (s.distance_m.max(0.0) / step_m).ceil() as u64;
-            prev = Some(*s);
-            continue;
+/// Streaming resampler at chainages k·step (k ≥ 0, within the run). The
+/// chainage is made non-decreasing; while it stands still (launch trap,
+/// stalls) the latest sample stands for it.
+struct Resampler {
+    step_m: f64,
+    prev: Option<NavSample>,
+    k: u64,
+    emitted: bool,
+}
+
+impl Resampler {
+    fn new(step_m: f64) -> Self {
+        Self {
+            step_m,
+            prev: None,
+            k: 0,
+            emitted: false,
+        }
+    }
+
+    fn push(&mut self, s: &NavSample, out: &mut Vec<GridPoint>) {
+        let Some(a) = self.prev else {
+            self.k = (s.distance_m.max(0.0) / self.step_m).ceil() as u64;
+            self.prev = Some(*s);
+            return;
         };
         if s.distance_m <= a.distance_m {
-            prev = Some(NavSample {
+            self.prev = Some(NavSample {
                 distance_m: a.distance_m,
                 ..*s
             });
-            continue;
+            return;
         }
         loop {
-            let d = k as f64 * step_m;
+            let d = self.k as f64 * self.step_m;
             if d > s.distance_m {
                 break;
             }
             out.push(interpolate(&a, s, d));
-            k += 1;
+            self.emitted = true;
+            self.k += 1;
         }
-        prev = Some(*s);
+        self.prev = Some(*s);
     }
-    if let (Some(a), true) = (prev, out.is_empty()) {
-        // A run that never moved: one point.
-        out.push(interpolate(&a, &a, a.distance_m));
+
+    fn finish(&mut self, out: &mut Vec<GridPoint>) {
+        if let (Some(a), false) = (self.prev, self.emitted) {
+            // A run that never moved: one point.
+            out.push(interpolate(&a, &a, a.distance_m));
+            self.emitted = true;
+        }
     }
+}
+
+fn resample(samples: &[NavSample], step_m: f64) -> Vec<GridPoint> {
+    let mut r = Resampler::new(step_m);
+    let mut out = Vec::new();
+    for s in samples {
+        r.push(s, &mut out);
+    }
+    r.finish(&mut out);
     out
 }
 
-/// Per-step curvature (κ_h, κ_v) in 1/m between consecutive grid points.
+/// Curvature (κ_h, κ_v) in 1/m of the step between two grid points; keeps
+/// the horizontal normal for near-vertical steps.
+struct Stepper {
+    n_h_prev: Vector3<f64>,
+}
+
+impl Stepper {
+    fn new() -> Self {
+        Self {
+            n_h_prev: Vector3::x(),
+        }
+    }
+
+    fn step(&mut self, a: &GridPoint, b: &GridPoint) -> (f64, f64) {
+        let up = Vector3::z();
+        let sin_3deg = 3f64.to_radians().sin();
+        let (t1, t2) = (a.t, b.t);
+        let ds = b.p.distance_m - a.p.distance_m;
+        let c = t1.cross(&t2);
+        let alpha = c.norm().atan2(t1.dot(&t2));
+        let omega = if c.norm() > 1e-300 {
+            c * (alpha / c.norm())
+        } else {
+            Vector3::zeros()
+        };
+        let tm = (t1 + t2).normalize();
+        let h = tm.cross(&up);
+        let n_h = if h.norm() > sin_3deg {
+            h.normalize()
+        } else {
+            // Near vertical: carry the last horizontal normal, made
+            // perpendicular to the axis.
+            let p = self.n_h_prev - tm * tm.dot(&self.n_h_prev);
+            if p.norm() > 1e-9 {
+                p.normalize()
+            } else {
+                self.n_h_prev
+            }
+        };
+        self.n_h_prev = n_h;
+        let n_v = n_h.cross(&tm);
+        (-omega.dot(&n_v) / ds, omega.dot(&n_h) / ds)
+    }
+}
+
 fn step_curvatures(grid: &[GridPoint]) -> Vec<(f64, f64)> {
-    let up = Vector3::z();
-    let sin_3deg = 3f64.to_radians().sin();
-    let mut n_h_prev = Vector3::x();
-    grid.windows(2)
-        .map(|w| {
-            let (t1, t2) = (w[0].t, w[1].t);
-            let ds = w[1].p.distance_m - w[0].p.distance_m;
-            let c = t1.cross(&t2);
-            let alpha = c.norm().atan2(t1.dot(&t2));
-            let omega = if c.norm() > 1e-300 {
-                c * (alpha / c.norm())
-            } else {
-                Vector3::zeros()
-            };
-            let tm = (t1 + t2).normalize();
-            let h = tm.cross(&up);
-            let n_h = if h.norm() > sin_3deg {
-                h.normalize()
-            } else {
-                // Near vertical: carry the last horizontal normal, made
-                // perpendicular to the axis.
-                let p = n_h_prev - tm * tm.dot(&n_h_prev);
-                if p.norm() > 1e-9 {
-                    p.normalize()
-                } else {
-                    n_h_prev
-                }
-            };
-            n_h_prev = n_h;
-            let n_v = n_h.cross(&tm);
-            (-omega.dot(&n_v) / ds, omega.dot(&n_h) / ds)
-        })
-        .collect()
+    let mut st = Stepper::new();
+    grid.windows(2).map(|w| st.step(&w[0], &w[1])).collect()
+}
+
+/// Mean of `x(j)` for j in [c − half, c + half] ∩ [0, n).
+fn window_mean(x: impl Fn(usize) -> (f64, f64), c: usize, half: usize, n: usize) -> (f64, f64) {
+    let lo = c.saturating_sub(half);
+    let hi = (c + half + 1).min(n);
+    let (mut h, mut v) = (0.0, 0.0);
+    for j in lo..hi {
+        let (a, b) = x(j);
+        h += a;
+        v += b;
+    }
+    let m = (hi - lo) as f64;
+    (h / m, v / m)
 }
 
 /// Centred moving average over `half` steps either side (fewer at the ends).
 fn moving_average(x: &[(f64, f64)], half: usize) -> Vec<(f64, f64)> {
-    let n = x.len();
-    let mut ph = vec![0.0; n + 1];
-    let mut pv = vec![0.0; n + 1];
-    for (i, (h, v)) in x.iter().enumerate() {
-        ph[i + 1] = ph[i] + h;
-        pv[i + 1] = pv[i] + v;
-    }
-    (0..n)
-        .map(|i| {
-            let lo = i.saturating_sub(half);
-            let hi = (i + half + 1).min(n);
-            let m = (hi - lo) as f64;
-            ((ph[hi] - ph[lo]) / m, (pv[hi] - pv[lo]) / m)
-        })
+    (0..x.len())
+        .map(|c| window_mean(|j| x[j], c, half, x.len()))
         .collect()
 }
 
-/// Window-averaged curvature at each grid point (mean of the steps around it).
-fn point_curvatures(grid: &[GridPoint], step_m: f64, window_m: f64) -> Vec<(f64, f64)> {
-    let steps = step_curvatures(grid);
-    if steps.is_empty() {
-        return vec![(0.0, 0.0); grid.len()];
-    }
-    let half = ((0.5 * window_m / step_m).round() as usize).max(1);
-    let avg = moving_average(&steps, half);
-    // Point i lies between steps i-1 and i.
-    (0..grid.len())
-        .map(|i| {
-            let a = avg[i.saturating_sub(1).min(avg.len() - 1)];
-            let b = avg[i.min(avg.len() - 1)];
-            (0.5 * (a.0 + b.0), 0.5 * (a.1 + b.1))
-        })
-        .collect()
+/// The centreline with window-averaged curvature and strain, point by point
+/// as samples arrive (bounded memory: a window of grid points). The points
+/// lag the input by half the window.
+pub struct CentrelineStream {
+    resampler: Resampler,
+    stepper: Stepper,
+    half: usize,
+    d_m: f64,
+    /// Grid points from absolute index `grid0`; steps from `steps0`.
+    grid: VecDeque<GridPoint>,
+    grid0: usize,
+    steps: VecDeque<(f64, f64)>,
+    steps0: usize,
+    n_grid: usize,
+    next: usize,
+    buf: Vec<GridPoint>,
 }
 
-fn with_curvature(grid: &[GridPoint], k: &[(f64, f64)], d_m: f64) -> Vec<CentrelinePoint> {
-    grid.iter()
-        .zip(k)
-        .map(|(g, &(kh, kv))| {
+impl CentrelineStream {
+    pub fn new(step_m: f64, cfg: &BendConfig) -> Self {
+        Self {
+            resampler: Resampler::new(step_m),
+            stepper: Stepper::new(),
+            half: ((0.5 * cfg.window_m.max(step_m) / step_m).round() as usize).max(1),
+            d_m: cfg.outer_diameter_m,
+            grid: VecDeque::new(),
+            grid0: 0,
+            steps: VecDeque::new(),
+            steps0: 0,
+            n_grid: 0,
+            next: 0,
+            buf: Vec::new(),
+        }
+    }
+
+    /// Feeds one sample (time order); returns the points now complete.
+    pub fn push(&mut self, s: &NavSample) -> Vec<CentrelinePoint> {
+        self.resampler.push(s, &mut self.buf);
+        self.take_grid();
+        self.drain(false)
+    }
+
+    /// The remaining points at the end of the run.
+    pub fn finish(&mut self) -> Vec<CentrelinePoint> {
+        self.resampler.finish(&mut self.buf);
+        self.take_grid();
+        self.drain(true)
+    }
+
+    fn take_grid(&mut self) {
+        for g in std::mem::take(&mut self.buf) {
+            if let Some(last) = self.grid.back() {
+                let k = self.stepper.step(last, &g);
+                self.steps.push_back(k);
+            }
+            self.grid.push_back(g);
+            self.n_grid += 1;
+        }
+    }
+
+    fn drain(&mut self, last: bool) -> Vec<CentrelinePoint> {
+        let mut out = Vec::new();
+        let n = self.n_grid.saturating_sub(1);
+        while self.next < self.n_grid && (last || self.next + self.half < n) {
+            let i = self.next;
+            let k = if n == 0 {
+                (0.0, 0.0)
+            } else {
+                let step = |j: usize| self.steps[j - self.steps0];
+                let a = window_mean(step, i.saturating_sub(1).min(n - 1), self.half, n);
+                let b = window_mean(step, i.min(n - 1), self.half, n);
+                (0.5 * (a.0 + b.0), 0.5 * (a.1 + b.1))
+            };
+            let (kh, kv) = k;
             let kk = kh.hypot(kv);
-            CentrelinePoint {
+            let d = self.d_m;
+            out.push(CentrelinePoint {
                 curvature_h_per_m: kh,
                 curvature_v_per_m: kv,
                 curvature_per_m: kk,
-                strain_h: kh * d_m / 2.0,
-                strain_v: kv * d_m / 2.0,
-                strain: kk * d_m / 2.0,
-                ..g.p
+                strain_h: kh * d / 2.0,
+                strain_v: kv * d / 2.0,
+                strain: kk * d / 2.0,
+                ..self.grid[i - self.grid0].p
+            });
+            self.next += 1;
+            // Keep the grid point after the last emitted one (and the newest,
+            // for the next step) and the steps the next window needs.
+            while self.grid0 < self.next && self.grid.len() > 1 {
+                self.grid.pop_front();
+                self.grid0 += 1;
             }
-        })
-        .collect()
+            let keep_from = self.next.saturating_sub(self.half + 1);
+            while self.steps0 < keep_from && !self.steps.is_empty() {
+                self.steps.pop_front();
+                self.steps0 += 1;
+            }
+        }
+        out
+    }
 }
 
 /// The centreline at chainages k·`step_m`, with window-averaged curvature and strain.
 pub fn centreline(samples: &[NavSample], step_m: f64, cfg: &BendConfig) -> Vec<CentrelinePoint> {
-    let grid = resample(samples, step_m);
-    let k = point_curvatures(&grid, step_m, cfg.window_m.max(step_m));
-    with_curvature(&grid, &k, cfg.outer_diameter_m)
+    let mut st = CentrelineStream::new(step_m, cfg);
+    let mut out = Vec::new();
+    for s in samples {
+        out.extend(st.push(s));
+    }
+    out.extend(st.finish());
+    out
 }
 
 /// Least-squares fit of a ramp a0 + Δ·clamp((s − s1)/(s2 − s1), 0, 1) to

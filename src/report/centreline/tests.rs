@@ -313,3 +313,29 @@ fn kinds_by_radius_in_diameters() {
     assert_eq!(BendKind::from_radius(40.0, d), BendKind::FieldBend);
     assert_eq!(BendKind::from_radius(400.0, d), BendKind::Elastic);
 }
+
+#[test]
+fn stream_holds_only_a_window() {
+    // 20 km at 0.3 m: the stream keeps a few grid points and steps, never the run.
+    let h = Channel {
+        base_rad: 1.0,
+        arcs: vec![],
+    };
+    let s = sample(&h, &Channel::default(), 20_000.0, 0.3, 0.003, GM_DEG, 1);
+    let c = BendConfig::default();
+    let mut st = CentrelineStream::new(1.0, &c);
+    let mut n = 0;
+    for x in &s {
+        n += st.push(x).len();
+        // half = 1 step either side at 1 m: at most a handful of entries.
+        assert!(
+            st.grid.len() <= 4 && st.steps.len() <= 5,
+            "{} {}",
+            st.grid.len(),
+            st.steps.len()
+        );
+    }
+    n += st.finish().len();
+    assert_eq!(n, centreline(&s, 1.0, &c).len());
+    assert_eq!(n, 20_000);
+}
