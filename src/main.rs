@@ -136,6 +136,16 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Write a Foxglove layout for processed runs (map, 3-D view, height, sigma and strain
+    /// plots, events log).
+    Layout {
+        /// Output file (e.g. pignav-layout.json; an existing file only with --force).
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Replace an existing output file.
+        #[arg(long)]
+        force: bool,
+    },
 }
 
 /// A length option: a finite number of metres above zero.
@@ -263,6 +273,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     s.output.display()
                 );
             }
+        }
+        Command::Layout { output, force } => {
+            pignav::cmd::layout::write_layout(&output, force)?;
         }
     }
     Ok(())

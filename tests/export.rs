@@ -563,3 +563,149 @@ fn curvature_channel_of_process_matches_the_csv() {
     let peak = msgs.iter().map(|c| c.curvature_per_m).fold(0.0, f64::max);
     assert!((peak * 7.1 - 1.0).abs() < 0.1, "peak curvature {peak} 1/m");
 }
+
+/// Topics a layout panel reads: map topics, 3-D topics, plot paths, the log topic.
+fn layout_topics(v: &Value) -> Vec<(String, Option<String>)> {
+    let mut out = Vec::new();
+    for (id, cfg) in v["configById"].as_object().unwrap() {
+        let kind = id.split('!').next().unwrap();
+        match kind {
+            "map" => {
+                out.push((cfg["followTopic"].as_str().unwrap().to_string(), None));
+                for t in cfg["topicColors"].as_object().unwrap().keys() {
+                    out.push((t.clone(), None));
+                }
+            }
+            "3D" => {
+                for t in cfg["topics"].as_object().unwrap().keys() {
+                    out.push((t.clone(), None));
+                }
+            }
+            "Plot" => {
+                for p in cfg["paths"].as_array().unwrap() {
+                    let s = p["value"].as_str().unwrap();
+                    let (topic, field) = s.split_once('.').unwrap();
+                    out.push((topic.to_string(), Some(field.to_string())));
+                }
+            }
+            "RosOut" => out.push((cfg["topicToRender"].as_str().unwrap().to_string(), None)),
+            k => panic!("unexpected panel {k}"),
+        }
+    }
+    out
+}
+
+#[test]
+fn layout_reads_only_channels_of_the_processed_fixture() {
+    use prost::Message;
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("layout.json");
+    ok(&["layout", "-o", out.to_str().unwrap()]);
+    let o = pignav(&["layout", "-o", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "no overwrite without --force");
+    ok(&["layout", "-o", out.to_str().unwrap(), "--force"]);
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    // Every panel of the split tree has a config and vice versa.
+    fn leaves(n: &Value, acc: &mut Vec<String>) {
+        match n {
+            Value::String(s) => acc.push(s.clone()),
+            Value::Object(o) => {
+                assert!(["row", "column"].contains(&o["direction"].as_str().unwrap()));
+                leaves(&o["first"], acc);
+                leaves(&o["second"], acc);
+            }
+            x => panic!("not a layout node: {x}"),
+        }
+    }
+    let mut ids = Vec::new();
+    leaves(&v["layout"], &mut ids);
+    ids.sort();
+    let mut cfg_ids: Vec<String> = v["configById"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .cloned()
+        .collect();
+    cfg_ids.sort();
+    assert_eq!(ids, cfg_ids);
+    for kind in ["map", "3D", "Plot", "RosOut"] {
+        assert!(
+            ids.iter().any(|i| i.starts_with(&format!("{kind}!"))),
+            "{kind}"
+        );
+    }
+    // Each topic is a channel of the processed demo, with the schema the panel
+    // needs, and each plotted field exists in that schema (checked against the
+    // descriptor embedded in the file).
+    let summary = pignav::io::read_summary(processed()).unwrap();
+    let schema_of = |topic: &str| -> std::sync::Arc<pignav::io::SchemaInfo> {
+        summary
+            .channels
+            .values()
+            .find(|c| c.topic == topic)
+            .unwrap_or_else(|| panic!("layout topic {topic} is not in the output"))
+            .schema
+            .clone()
+            .unwrap()
+    };
+    let topics = layout_topics(&v);
+    assert!(topics.len() >= 8);
+    for (topic, field) in &topics {
+        let schema = schema_of(topic);
+        let want = match topic.as_str() {
+            "/nav/fix" => "foxglove.LocationFix",
+            "/nav/route" => "foxglove.GeoJSON",
+            "/nav/pose" => "foxglove.PoseInFrame",
+            "/nav/events" => "foxglove.Log",
+            "/nav/smoothed" => "pignav.v1.NavState",
+            "/nav/curvature" => "pignav.v1.CurvatureSample",
+            t => panic!("unexpected topic {t}"),
+        };
+        assert_eq!(schema.name, want, "{topic}");
+        if let Some(field) = field {
+            let fds = prost_types::FileDescriptorSet::decode(&schema.data[..]).unwrap();
+            let msg = |name: &str| {
+                fds.file
+                    .iter()
+                    .flat_map(|f| f.message_type.iter())
+                    .find(|m| m.name() == name)
+                    .unwrap()
+                    .clone()
+            };
+            let mut m = msg(want.rsplit('.').next().unwrap());
+            for part in field.split('.') {
+                let f = m
+                    .field
+                    .iter()
+                    .find(|f| f.name() == part)
+                    .unwrap_or_else(|| panic!("{topic}: no field {part} in {}", m.name()))
+                    .clone();
+                if f.type_name.is_some() {
+                    m = msg(f.type_name().rsplit('.').next().unwrap());
+                }
+            }
+        }
+    }
+    // The 3-D view follows frame `pig`: /tf carries launch_enu -> pig at every
+    // /nav/pose epoch, at the pose's position (same numbers, 1e-9 m).
+    use pignav::io::{IndexedMessages, Order};
+    let read = |t: &str| IndexedMessages::open(processed(), &[t], None, Order::Forward).unwrap();
+    let mut n = 0;
+    for (tf, pose) in read("/tf").zip(read("/nav/pose")) {
+        let tf: foxglove::messages::FrameTransform = tf.unwrap().decode().unwrap();
+        let pose: foxglove::messages::PoseInFrame = pose.unwrap().decode().unwrap();
+        assert_eq!(
+            (tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()),
+            ("launch_enu", "pig")
+        );
+        assert_eq!(pose.frame_id, tf.parent_frame_id);
+        let (a, b) = (
+            tf.translation.unwrap(),
+            pose.pose.unwrap().position.unwrap(),
+        );
+        assert!((a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9 && (a.z - b.z).abs() < 1e-9);
+        n += 1;
+    }
+    assert!(n > 2_000, "{n} transforms");
+    assert_eq!(read("/tf").count(), read("/nav/pose").count());
+}

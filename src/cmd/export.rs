@@ -432,7 +432,7 @@ fn kml_text(
 }
 
 /// Writes `text` to `output` through a temporary file in the same directory.
-fn write_atomic(output: &Path, text: &str) -> Result<()> {
+pub(crate) fn write_atomic(output: &Path, text: &str) -> Result<()> {
     let name = output
         .file_name()
         .with_context(|| format!("{}: not a file path", output.display()))?;

@@ -2,4 +2,5 @@
 //! the pure library modules. `main.rs` only parses arguments and maps errors.
 
 pub mod export;
+pub mod layout;
 pub mod simulate;

@@ -14,3 +14,4 @@ pub use graph::{DownstreamGone, Emitter, Graph, Packet, Port, Sink, Source, Stag
 pub mod curvature;
 pub mod mcap_stages;
 pub mod process;
+pub mod viewer;

@@ -1306,6 +1306,7 @@ fn write_output(
     let ch_fix = writer.channel::<LocationFix>("/nav/fix")?;
     let ch_pose = writer.channel::<PoseInFrame>("/nav/pose")?;
     let mut curvature = super::curvature::CurvatureChannel::open(&mut writer, input)?;
+    let ch_tf = writer.channel::<foxglove::messages::FrameTransform>(super::viewer::TF_TOPIC)?;
     let ch_diag = if opts.diagnostics {
         Some((
             writer.channel::<msg::NavState>("/nav/forward")?,
@@ -1379,6 +1380,8 @@ fn write_output(
                 }),
             },
         )?;
+        let tf = super::viewer::frame_transform(t, enu_from(&launch_start, &s.pos), qq);
+        writer.write(&ch_tf, t, &tf)?;
         if t >= next_fix {
             next_fix = (t / fix_period_ns + 1) * fix_period_ns;
             let e = euler_from_dcm(&c);
