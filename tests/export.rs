@@ -352,6 +352,23 @@ fn geojson_is_a_feature_collection_with_line_markers_and_bends() {
         }
     }
     assert!(markers.iter().any(|m| m["properties"]["verdict"] == "used"));
+    // Positions are the survey's: lon/lat as printed on /nav/route (1e-8 deg),
+    // the height from the pass position plus the residual (1 mm: both are
+    // the same transforms run backwards).
+    let mut survey = csv::Reader::from_path(fixture("markers.csv")).unwrap();
+    for (m, row) in markers.iter().zip(survey.records()) {
+        let row = row.unwrap();
+        let c = m["geometry"]["coordinates"].as_array().unwrap();
+        let f = |i: usize| -> f64 { row[i].parse().unwrap() };
+        assert!((c[0].as_f64().unwrap() - f(2)).abs() < 1e-8, "{m}");
+        assert!((c[1].as_f64().unwrap() - f(1)).abs() < 1e-8, "{m}");
+        if m["properties"]["distance_m"].is_number() {
+            assert!(
+                (c[2].as_f64().unwrap() - f(3)).abs() < 1e-3,
+                "{m} vs {row:?}"
+            );
+        }
+    }
     // Bends: the same list as the bend export.
     let (_t3, bends_out) = export("bends", &[]);
     let (_, brows) = read_csv(&bends_out);

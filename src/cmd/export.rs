@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde_json::{Value, json};
 
-use crate::earth::{Geodetic, geodetic_at_enu};
+use crate::earth::{Geodetic, enu_from, geodetic_at_enu};
 use crate::io::{IndexedMessages, Order, ensure_distinct, read_summary};
 use crate::msg::{MarkerResidual, NavState};
 use crate::report::centreline::{
@@ -92,6 +92,26 @@ fn verdict_of(r: &MarkerResidual) -> String {
     }
 }
 
+/// The navigated position at `t_ns`, linear in ENU between the two
+/// neighbouring epochs (clamped to the run).
+fn position_at(samples: &[NavSample], t_ns: u64) -> Option<Geodetic> {
+    let geo = |s: &NavSample| Geodetic::from_deg(s.latitude_deg, s.longitude_deg, s.height_m);
+    let i = samples.partition_point(|s| s.t_ns < t_ns);
+    match (
+        i.checked_sub(1).and_then(|j| samples.get(j)),
+        samples.get(i),
+    ) {
+        (Some(a), Some(b)) if b.t_ns > a.t_ns => {
+            let w = (t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64;
+            let (pa, pb) = (geo(a), geo(b));
+            Some(geodetic_at_enu(&pa, &(enu_from(&pa, &pb) * w)))
+        }
+        (_, Some(b)) => Some(geo(b)),
+        (Some(a), None) => Some(geo(a)),
+        (None, None) => None,
+    }
+}
+
 fn read_markers(
     input: &Path,
     samples: &[NavSample],
@@ -152,11 +172,10 @@ fn read_markers(
                 let res = r.residual_enu_m.unwrap_or_default();
                 e.distance_m = Some(r.distance_m);
                 e.residual_enu_m = Some([res.x, res.y, res.z]);
-                // The survey point is the navigated position at the pass plus
-                // the residual; its height is missing from /nav/route.
-                let i = samples.partition_point(|s| s.t_ns < r.pass_time_ns);
-                if let Some(s) = samples.get(i.min(samples.len().saturating_sub(1))) {
-                    let nav = Geodetic::from_deg(s.latitude_deg, s.longitude_deg, s.height_m);
+                // The survey point is the navigated position at the pass
+                // (interpolated in time as `process` does) plus the residual;
+                // its height is missing from /nav/route.
+                if let Some(nav) = position_at(samples, r.pass_time_ns) {
                     let p = geodetic_at_enu(&nav, &nalgebra::Vector3::new(res.x, res.y, res.z));
                     let h = p.height_m;
                     match &mut e.position {
