@@ -146,6 +146,41 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// Build a contract run MCAP (/imu, /odometer, /marker_pass, pignav.run) from text logs.
+    Import {
+        /// IMU text: `t, dtheta_x, dtheta_y, dtheta_z, dv_x, dv_y, dv_z[, temperature_c]`
+        /// (t in s at the end of each interval; rad, m/s), comma or space separated.
+        #[arg(long)]
+        imu: PathBuf,
+        /// Axes of the IMU text: flu (forward-left-up, ours) or frd (forward-right-down).
+        #[arg(long, value_enum, default_value = "flu")]
+        imu_axes: pignav::cmd::import::Axes,
+        /// Odometer CSV: header `t_s` (or `timestamp_ns`), then one column of cumulative
+        /// ticks per wheel.
+        #[arg(long)]
+        odometer: Option<PathBuf>,
+        /// Marker passes CSV: header `t_s,marker_id` (or `timestamp_ns,marker_id`).
+        #[arg(long)]
+        passes: Option<PathBuf>,
+        /// Odometer resolution, m per tick.
+        #[arg(long, default_value_t = 0.003, value_parser = positive_m)]
+        meters_per_tick: f64,
+        /// Tool id for the run metadata.
+        #[arg(long)]
+        tool_id: Option<String>,
+        /// Pipe outer diameter for the run metadata, m.
+        #[arg(long, value_parser = positive_m)]
+        outer_diameter_m: Option<f64>,
+        /// Output run MCAP.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Replace an existing output file.
+        #[arg(long)]
+        force: bool,
+        /// No summary line on stderr.
+        #[arg(long, short)]
+        quiet: bool,
+    },
 }
 
 /// A length option: a finite number of metres above zero.
@@ -276,6 +311,41 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Layout { output, force } => {
             pignav::cmd::layout::write_layout(&output, force)?;
+        }
+        Command::Import {
+            imu,
+            imu_axes,
+            odometer,
+            passes,
+            meters_per_tick,
+            tool_id,
+            outer_diameter_m,
+            output,
+            force,
+            quiet,
+        } => {
+            let opts = pignav::cmd::import::ImportOptions {
+                imu,
+                axes: imu_axes,
+                odometer,
+                passes,
+                meters_per_tick,
+                tool_id,
+                outer_diameter_m,
+                force,
+            };
+            let s = pignav::cmd::import::import(&output, &opts)?;
+            if !quiet {
+                eprintln!(
+                    "import: {} IMU samples ({} Hz), {} odometer epochs ({} wheels), {} marker passes -> {}",
+                    s.imu,
+                    s.imu_rate_hz,
+                    s.odometer,
+                    s.wheels,
+                    s.passes,
+                    output.display()
+                );
+            }
         }
     }
     Ok(())

@@ -2,5 +2,6 @@
 //! the pure library modules. `main.rs` only parses arguments and maps errors.
 
 pub mod export;
+pub mod import;
 pub mod layout;
 pub mod simulate;
