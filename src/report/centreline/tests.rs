@@ -339,3 +339,39 @@ fn stream_holds_only_a_window() {
     assert_eq!(n, centreline(&s, 1.0, &c).len());
     assert_eq!(n, 20_000);
 }
+
+#[test]
+fn combined_bend_is_one_bend_with_the_total_turn() {
+    // Heading +20° and pitch +10° over the same 10.5 m: one bend turning right and up.
+    let len_m = 30.0 * 20f64.to_radians();
+    let mut h = Channel {
+        base_rad: 0.5,
+        arcs: vec![],
+    };
+    h.add(100.0, 20f64.to_radians(), 30.0);
+    let mut p = Channel::default();
+    p.add(100.0, 10f64.to_radians(), len_m / 10f64.to_radians());
+    let samples = sample(&h, &p, 220.0, 0.3, 0.003, GM_DEG, 4);
+    let b = bends(&samples, &cfg(1.0));
+    assert_eq!(b.len(), 1, "{b:#?}");
+    let t0 = tangent(h.eval(90.0).0.to_degrees(), 0.0);
+    let t1 = tangent(h.eval(130.0).0.to_degrees(), 10.0);
+    let want_deg = t0.angle(&t1).to_degrees();
+    assert_eq!(b[0].direction, BendDirection::Combined);
+    // Noise as in the route tests: 0.05° bound.
+    assert!(
+        (b[0].angle_deg - want_deg).abs() < 0.05,
+        "{:?} vs {want_deg}",
+        b[0]
+    );
+    assert!((b[0].angle_v_deg - 10.0).abs() < 0.05);
+    // Horizontal part: ∫cos(pitch) dψ, between cos 10° and 1 times 20°.
+    assert!(b[0].angle_h_deg > 20.0 * 10f64.to_radians().cos() && b[0].angle_h_deg < 20.0);
+    // The arc's radius: its length over the total turn (10 % as for 5-10 D bends).
+    let want_r = len_m / want_deg.to_radians();
+    assert!(
+        (b[0].radius_m / want_r - 1.0).abs() < 0.10,
+        "{:?} vs {want_r}",
+        b[0]
+    );
+}
