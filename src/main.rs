@@ -126,6 +126,84 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// GIS deliverables of a processed run: the centreline listing (csv), the bend list
+    /// (bends), or the centreline, markers and bends as GeoJSON or KML.
+    Export {
+        /// The processed run (with /nav/smoothed, e.g. RUN.nav.mcap).
+        solution: PathBuf,
+        /// What to write.
+        #[arg(long, value_enum)]
+        format: pignav::cmd::export::Format,
+        /// Output file (never the input; an existing file only with --force).
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Distance step of the centreline listing, m.
+        #[arg(long, default_value_t = 1.0, value_parser = positive_m)]
+        step_m: f64,
+        /// Pipe outer diameter for strain and bend kinds, m [default: the run's
+        /// `pipe.outer_diameter_m` metadata, else 1.22 (48")].
+        #[arg(long, value_parser = positive_m)]
+        outer_diameter_m: Option<f64>,
+        /// Replace an existing output file.
+        #[arg(long)]
+        force: bool,
+        /// No summary line on stderr.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Write a Foxglove layout for processed runs (map, 3-D view, height, sigma and strain
+    /// plots, events log).
+    Layout {
+        /// Output file (e.g. pignav-layout.json; an existing file only with --force).
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Replace an existing output file.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Build a contract run MCAP (/imu, /odometer, /marker_pass, pignav.run) from text logs.
+    Import {
+        /// IMU text: `t, dtheta_x, dtheta_y, dtheta_z, dv_x, dv_y, dv_z[, temperature_c]`
+        /// (t in s at the end of each interval; rad, m/s), comma or space separated.
+        #[arg(long)]
+        imu: PathBuf,
+        /// Axes of the IMU text: flu (forward-left-up, ours) or frd (forward-right-down).
+        #[arg(long, value_enum, default_value = "flu")]
+        imu_axes: pignav::cmd::import::Axes,
+        /// Odometer CSV: header `t_s` (or `timestamp_ns`), then one column of cumulative
+        /// ticks per wheel.
+        #[arg(long)]
+        odometer: Option<PathBuf>,
+        /// Marker passes CSV: header `t_s,marker_id` (or `timestamp_ns,marker_id`).
+        #[arg(long)]
+        passes: Option<PathBuf>,
+        /// Odometer resolution, m per tick.
+        #[arg(long, default_value_t = 0.003, value_parser = positive_m)]
+        meters_per_tick: f64,
+        /// Tool id for the run metadata.
+        #[arg(long)]
+        tool_id: Option<String>,
+        /// Pipe outer diameter for the run metadata, m.
+        #[arg(long, value_parser = positive_m)]
+        outer_diameter_m: Option<f64>,
+        /// Output run MCAP.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Replace an existing output file.
+        #[arg(long)]
+        force: bool,
+        /// No summary line on stderr.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+}
+
+/// A length option: a finite number of metres above zero.
+fn positive_m(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("`{s}` is not a positive number of metres")),
+    }
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -264,6 +342,72 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("{}", serde_json::to_string(&e)?);
             } else {
                 print!("{}", e.table());
+            }
+        }
+        Command::Export {
+            solution,
+            format,
+            output,
+            step_m,
+            outer_diameter_m,
+            force,
+            quiet,
+        } => {
+            let opts = pignav::cmd::export::ExportOptions {
+                format,
+                step_m,
+                outer_diameter_m,
+                force,
+            };
+            let s = pignav::cmd::export::export(&solution, &output, &opts)?;
+            if !quiet {
+                eprintln!(
+                    "export: {} points over {:.3} km, {} bends (D = {} m), {} markers -> {}",
+                    s.points,
+                    s.length_m / 1000.0,
+                    s.bends,
+                    s.outer_diameter_m,
+                    s.markers,
+                    s.output.display()
+                );
+            }
+        }
+        Command::Layout { output, force } => {
+            pignav::cmd::layout::write_layout(&output, force)?;
+        }
+        Command::Import {
+            imu,
+            imu_axes,
+            odometer,
+            passes,
+            meters_per_tick,
+            tool_id,
+            outer_diameter_m,
+            output,
+            force,
+            quiet,
+        } => {
+            let opts = pignav::cmd::import::ImportOptions {
+                imu,
+                axes: imu_axes,
+                odometer,
+                passes,
+                meters_per_tick,
+                tool_id,
+                outer_diameter_m,
+                force,
+            };
+            let s = pignav::cmd::import::import(&output, &opts)?;
+            if !quiet {
+                eprintln!(
+                    "import: {} IMU samples ({} Hz), {} odometer epochs ({} wheels), {} marker passes -> {}",
+                    s.imu,
+                    s.imu_rate_hz,
+                    s.odometer,
+                    s.wheels,
+                    s.passes,
+                    output.display()
+                );
             }
         }
     }

@@ -263,10 +263,13 @@ fn corrupt_chunk_is_skipped_with_its_time_range_and_nothing_after_it_is_lost() {
     );
     warning_with(&out, &["corrupt chunk", &range]);
     // The IMU gap it leaves is reported with its times: from the last sample
-    // before the chunk to the first after it.
+    // before the chunk to the first after it. A sample stamped with the chunk's
+    // first or last time may sit in the neighbouring chunk (chunks split where
+    // the bytes fall), so the samples that survive decide.
     let imu = imu_times(&run());
-    let before = imu.iter().filter(|&&t| t < c.start_ns).max().unwrap();
-    let after = imu.iter().filter(|&&t| t > c.end_ns).min().unwrap();
+    let kept = imu_times(&out);
+    let before = kept.iter().filter(|&&t| t <= c.start_ns).max().unwrap();
+    let after = kept.iter().filter(|&&t| t >= c.end_ns).min().unwrap();
     warning_with(
         &out,
         &[
@@ -275,13 +278,18 @@ fn corrupt_chunk_is_skipped_with_its_time_range_and_nothing_after_it_is_lost() {
             &format!("from t={before} ns to t={after} ns"),
         ],
     );
-    // Nothing after it is lost: every message outside the chunk is copied,
-    // and the solution runs to the end of the run.
+    // Nothing after it is lost: every message outside the chunk is copied
+    // (at most the two boundary samples just discussed are not in it), and
+    // the solution runs to the end of the run.
     let inside = imu
         .iter()
         .filter(|t| (c.start_ns..=c.end_ns).contains(t))
         .count() as u64;
-    assert_eq!(count(&out, "/imu"), count(&run(), "/imu") - inside);
+    let lost = count(&run(), "/imu") - count(&out, "/imu");
+    assert!(
+        lost <= inside && lost + 2 >= inside,
+        "lost {lost}, in the chunk's span {inside}"
+    );
     let nav = smoothed(&out);
     let clean = smoothed(clean_output());
     assert_eq!(
@@ -765,8 +773,7 @@ fn imu_gaps_of_one_sample_to_a_minute_are_reported_and_bridged() {
 }
 
 #[test]
-#[ignore = "known defect (filter, issue 9 item 2): the odometer distance is not carried across a \
-            long IMU gap (a 60 s gap loses ~165 m of chainage); run with --ignored"]
+// A 60 s IMU gap while the wheels keep counting (issue 9 item 2).
 fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
     let tmp = tempfile::tempdir().unwrap();
     let f = tmp.path().join("gap.mcap");
@@ -775,9 +782,35 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
     rewrite_imu(&run(), &f, |s| !(long.0..long.1).contains(&s.timestamp_ns));
     let out = tmp.path().join("o.mcap");
     assert_ok(&process(&f, &out, &[]));
+    // The wheels kept counting through the gap: the chainage of the run (about
+    // 180 m travelled in the gap) is the clean run's within 5 m (before the
+    // bridge it lost 165 m).
     let d = smoothed(&out).last().unwrap().distance_m
         - smoothed(clean_output()).last().unwrap().distance_m;
     assert!(d.abs() < 5.0, "distance off by {d} m");
+    // Position against the clean run after the gap: printed, not bounded here.
+    // The attitude is held across the gap and its uncertainty grown (0.01 rad
+    // per metre of path, at most 0.5 rad), but a bend turned inside the gap
+    // still leaves tens of metres of cross-track error for the markers to
+    // remove (issue 9 note).
+    let clean: std::collections::BTreeMap<u64, NavState> = smoothed(clean_output())
+        .into_iter()
+        .map(|n| (n.timestamp_ns, n))
+        .collect();
+    let mut after = 0.0f64;
+    for n in smoothed(&out) {
+        if let Some(c) = clean.get(&n.timestamp_ns)
+            && n.timestamp_ns >= long.1
+        {
+            let a = pignav::earth::Geodetic::from_deg(c.latitude_deg, c.longitude_deg, c.height_m);
+            let b = pignav::earth::Geodetic::from_deg(n.latitude_deg, n.longitude_deg, n.height_m);
+            let e = pignav::earth::enu_from(&a, &b);
+            after = after.max(e.x.hypot(e.y));
+        }
+    }
+    eprintln!(
+        "60 s IMU gap: chainage off {d:.2} m; max horizontal difference from the clean run after it {after:.1} m"
+    );
 }
 
 // ------------------------------------------------------------ 5. value faults

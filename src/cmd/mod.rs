@@ -1,4 +1,7 @@
 //! The work behind each CLI command: file handling and orchestration around
 //! the pure library modules. `main.rs` only parses arguments and maps errors.
 
+pub mod export;
+pub mod import;
+pub mod layout;
 pub mod simulate;

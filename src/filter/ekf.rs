@@ -23,6 +23,14 @@ use crate::earth::{
 };
 use crate::ins::{ImuIncrement, NavState, step_backward, step_forward};
 
+/// Velocity random walk while the IMU is silent (a gap), m/s/√s: the speed
+/// of a pig wanders by a few tenths of m/s over a minute or so (0.4 m/s 1σ
+/// after 60 s, 0.8 m/s after 270 s).
+pub const GAP_VELOCITY_RW_M_S_SQRT_S: f64 = 0.05;
+
+/// Attitude uncertainty a gap adds per metre of path (rad/m), see [`Ekf::bridge`].
+pub const GAP_TURN_RAD_PER_M: f64 = 0.01;
+
 /// Direction of time of one filter pass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Direction {
@@ -185,6 +193,77 @@ impl Ekf {
         if self.cov_dt_s >= self.cfg.cov_period_s - 1e-9 {
             self.covariance_step()?;
         }
+        Ok(())
+    }
+
+    /// Carries the state across an IMU gap to `t_ns` (later forward, earlier
+    /// backward) without increments: position dead-reckoned with the held
+    /// velocity, the covariance propagated over the gap in 1 s steps with the
+    /// velocity random walk of unknown accelerations
+    /// ([`GAP_VELOCITY_RW_M_S_SQRT_S`]), and
+    /// the held motion added to the odometer window, so the first odometer
+    /// window after the gap (its path spans the gap) measures the mean speed
+    /// across it and, through the position–velocity correlation the gap
+    /// built, corrects the along-track position.
+    pub fn bridge(&mut self, t_ns: u64) -> anyhow::Result<()> {
+        let gap_s = t_ns.abs_diff(self.state.t_ns) as f64 * 1e-9;
+        if gap_s <= 0.0 {
+            return Ok(());
+        }
+        let sign = match self.direction {
+            Direction::Forward => 1.0,
+            Direction::Backward => -1.0,
+        };
+        self.covariance_step()?;
+        let steps = gap_s.ceil().max(1.0) as u64;
+        let h = gap_s / steps as f64;
+        let v = self.state.vel_enu_m_s;
+        let v_b = self.state.att.inverse() * v;
+        let start = self.state.pos;
+        for k in 1..=steps {
+            self.state.pos = crate::earth::geodetic_at_enu(&start, &(sign * v * h * k as f64));
+            self.odo_disp_b_m += v_b * h;
+            self.odo_dt_s += h;
+            self.cov_dt_s = h;
+            self.cov_dv_b = self.state.att.inverse()
+                * -crate::earth::gravity_enu_m_s2(self.state.pos.lat_rad, self.state.pos.height_m)
+                * h;
+            self.covariance_step()?;
+            let mut q = StateVec::zeros();
+            for i in 0..3 {
+                q[VEL + i] = GAP_VELOCITY_RW_M_S_SQRT_S.powi(2) * h;
+            }
+            self.p
+                .time_update(&model::StateMat::identity(), &q)
+                .map_err(|e| {
+                    anyhow::anyhow!(
+                        "covariance across the gap at t={} ns: {e:?}",
+                        self.state.t_ns
+                    )
+                })?;
+            self.gyro_gm_rad_s *= (-h / self.cfg.class.gyro_gm_tau_s).exp();
+            self.accel_gm_m_s2 *= (-h / self.cfg.class.accel_gm_tau_s).exp();
+        }
+        // The tool may have turned in a bend while the gyros were silent: the
+        // held attitude is uncertain by up to the turn a pipe allows over the
+        // gap's path (0.01 rad/m, a 5 D induction bend is 0.14 rad/m but
+        // short), at most 0.5 rad.
+        let path_m = v.norm() * gap_s;
+        let turn_rad = (GAP_TURN_RAD_PER_M * path_m).min(0.5);
+        let mut q = StateVec::zeros();
+        for i in 0..3 {
+            q[ATT + i] = turn_rad.powi(2);
+        }
+        self.p
+            .time_update(&model::StateMat::identity(), &q)
+            .map_err(|e| {
+                anyhow::anyhow!(
+                    "covariance across the gap at t={} ns: {e:?}",
+                    self.state.t_ns
+                )
+            })?;
+        self.state.t_ns = t_ns;
+        self.prev = None;
         Ok(())
     }
 

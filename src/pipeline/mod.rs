@@ -11,6 +11,8 @@ mod graph;
 
 pub use graph::{DownstreamGone, Emitter, Graph, Packet, Port, Sink, Source, Stage, StageStats};
 
+pub mod curvature;
 pub mod mcap_stages;
 pub mod process;
 pub mod validate;
+pub mod viewer;

@@ -572,8 +572,15 @@ impl Runner {
     /// Integrates one IMU sample; returns true when the state time advanced.
     fn imu(&mut self, cur: ImuIncrement) -> Result<bool> {
         let v0 = self.ekf.state.vel_enu_m_s.norm();
+        let dt_ns = (cur.dt_s * 1e9).round() as u64;
         let stepped = match self.ekf.direction {
             Direction::Forward => {
+                // An IMU gap (the sample starts after the state time): bridge it.
+                let start_ns = cur.t_ns.saturating_sub(dt_ns);
+                if start_ns > self.ekf.state.t_ns + dt_ns / 2 {
+                    self.bridge_to(start_ns)?;
+                    self.pending = None;
+                }
                 self.ekf.propagate(self.pending.as_ref(), &cur)?;
                 self.pending = Some(cur);
                 true
@@ -584,8 +591,15 @@ impl Runner {
                 if let Some(later) = self.pending
                     && later.t_ns == self.ekf.state.t_ns
                 {
-                    self.ekf.propagate(Some(&cur), &later)?;
+                    // Across a gap `cur` ends before `later` starts: no coning pair.
+                    let contiguous = later.t_ns.saturating_sub(cur.t_ns)
+                        <= (later.dt_s * 1e9).round() as u64 + dt_ns / 2;
+                    self.ekf.propagate(contiguous.then_some(&cur), &later)?;
                     stepped = true;
+                }
+                // An IMU gap (the state time is after `cur` ends): bridge it.
+                if self.ekf.state.t_ns > cur.t_ns + dt_ns / 2 && self.pending.is_some() {
+                    self.bridge_to(cur.t_ns)?;
                 }
                 self.pending = Some(cur);
                 stepped
@@ -597,6 +611,24 @@ impl Runner {
             self.turn_rad += (cur.dtheta_rad.norm() - 7.3e-5 * cur.dt_s).max(0.0);
         }
         Ok(stepped)
+    }
+
+    /// Carries the state across an IMU gap to `t_ns`, stopping at every
+    /// deferred odometer sample and marker pass inside the gap to apply it:
+    /// the wheels, still counting, carry the along-track position.
+    fn bridge_to(&mut self, t_ns: u64) -> Result<()> {
+        while let Some(t) = self.deferred.front().map(Self::input_time) {
+            let inside = match self.ekf.direction {
+                Direction::Forward => t < t_ns,
+                Direction::Backward => t > t_ns,
+            };
+            if !inside {
+                break;
+            }
+            self.ekf.bridge(t)?;
+            self.flush_due(false)?;
+        }
+        self.ekf.bridge(t_ns)
     }
 
     fn odometer(&mut self, t_ns: u64, ticks: &[i64]) -> Result<()> {
@@ -1384,6 +1416,12 @@ fn write_output(
     let ch_smoothed = writer.channel::<msg::NavState>("/nav/smoothed")?;
     let ch_fix = writer.channel::<LocationFix>("/nav/fix")?;
     let ch_pose = writer.channel::<PoseInFrame>("/nav/pose")?;
+    let run_meta = crate::io::scan::metadata_of(input, summary, "pignav.run")?;
+    let mut curvature = super::curvature::CurvatureChannel::open(
+        &mut writer,
+        super::curvature::outer_diameter_of(run_meta.as_ref()),
+    )?;
+    let ch_tf = writer.channel::<foxglove::messages::FrameTransform>(super::viewer::TF_TOPIC)?;
     let ch_diag = if opts.diagnostics {
         Some((
             writer.channel::<msg::NavState>("/nav/forward")?,
@@ -1433,7 +1471,9 @@ fn write_output(
      -> Result<()> {
         let s = &p.state;
         let t = s.t_ns;
-        writer.write(&ch_smoothed, t, &nav_msg(p, with_sigma))?;
+        let nav = nav_msg(p, with_sigma);
+        writer.write(&ch_smoothed, t, &nav)?;
+        curvature.push(writer, &nav)?;
         if let (Some((cf, cb)), Some((f, b))) = (&ch_diag, diag) {
             writer.write(cf, t, &nav_msg(f, true))?;
             writer.write(cb, t, &nav_msg(b, true))?;
@@ -1458,6 +1498,8 @@ fn write_output(
                 }),
             },
         )?;
+        let tf = super::viewer::frame_transform(t, enu_from(&launch_start, &s.pos), qq);
+        writer.write(&ch_tf, t, &tf)?;
         if t >= next_fix {
             next_fix = (t / fix_period_ns + 1) * fix_period_ns;
             let e = euler_from_dcm(&c);
@@ -1547,6 +1589,7 @@ fn write_output(
             p.state.pos.lat_rad.to_degrees(),
         ));
     }
+    curvature.finish(&mut writer)?;
 
     // /nav/markers: every surveyed point, with its residual against the solution.
     let mut outcomes: Vec<&MarkerOutcome> = fwd_done.outcomes.iter().collect();
