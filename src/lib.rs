@@ -12,6 +12,7 @@ pub mod ins;
 pub mod io;
 pub mod markers;
 pub mod msg;
+pub mod odometer;
 pub mod pipeline;
 pub mod progress;
 pub mod report;

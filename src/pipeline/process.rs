@@ -31,6 +31,7 @@ use crate::io::{
 };
 use crate::markers::{MarkerKind, Survey, SurveyMarker};
 use crate::msg;
+use crate::odometer::combine_wheels;
 use crate::progress::Progress;
 
 /// Which corrections the solution uses (contract §5).
@@ -429,7 +430,7 @@ struct OdometerWindow {
 }
 
 /// Odometer window length, ns.
-const ODO_WINDOW_NS: u64 = 100_000_000;
+const ODO_WINDOW_NS: u64 = crate::odometer::WINDOW_NS;
 
 struct OdoStep {
     ds_m: f64,
@@ -449,21 +450,13 @@ impl OdometerWindow {
         if t_ns.abs_diff(*t0) < ODO_WINDOW_NS || ticks.len() != start.len() {
             return None;
         }
-        // Increments are positive in either direction of time.
-        let inc: Vec<i64> = ticks
-            .iter()
-            .zip(start)
-            .map(|(a, b)| (a - b).abs())
-            .collect();
+        let inc: Vec<i64> = ticks.iter().zip(start).map(|(a, b)| a - b).collect();
         self.start = Some((t_ns, ticks.to_vec()));
-        let max = inc.iter().copied().max().unwrap_or(0);
-        // A wheel is left out when it counts far below the best one: stuck or
-        // slipping. In a 3 D elbow the inner wheel of three at the wall rolls
-        // (1 − 0.71/4.26)/(1 + 0.71/4.26) ≈ 0.71 of the outer one, so 0.6 keeps it.
-        let keep: Vec<bool> = inc
-            .iter()
-            .map(|&d| (d as f64) >= 0.6 * max as f64 - 2.0)
-            .collect();
+        // Increments are positive in either direction of time; stuck or
+        // slipping wheels are left out (`odometer::combine_wheels`).
+        let c = combine_wheels(&inc);
+        let max = c.max_ticks;
+        let keep = &c.keep;
         for (w, &k) in keep.iter().enumerate() {
             match (k, self.excluded_since[w]) {
                 (false, None) => self.excluded_since[w] = Some(t_ns),
@@ -481,14 +474,8 @@ impl OdometerWindow {
                 _ => {}
             }
         }
-        let used: Vec<i64> = inc
-            .iter()
-            .zip(&keep)
-            .filter(|(_, k)| **k)
-            .map(|(d, _)| *d)
-            .collect();
-        let n = used.len().max(1) as f64;
-        let ds_m = used.iter().sum::<i64>() as f64 / n * self.meters_per_tick;
+        let n = c.used as f64;
+        let ds_m = c.mean_ticks * self.meters_per_tick;
         self.still_windows = if max == 0 { self.still_windows + 1 } else { 0 };
         // Quantization: each window's count is off by the difference of two
         // uniform errors of one tick (σ = tick/√6), averaged over the wheels;
