@@ -111,6 +111,20 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Marker verification before navigation: odometer chords vs surveyed distances and directions; suspect markers.
+    CheckMarkers {
+        /// The raw run (contract §2 topics /imu, /odometer, /marker_pass).
+        run: PathBuf,
+        /// The marker survey CSV (contract §3).
+        #[arg(long)]
+        markers: PathBuf,
+        /// 1-sigma uncertainty of a recorded marker pass time, s.
+        #[arg(long, default_value_t = 0.05)]
+        pass_time_sigma_s: f64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -201,6 +215,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("{}", serde_json::to_string(&e)?);
             } else {
                 print!("{}", e.table());
+            }
+        }
+        Command::CheckMarkers {
+            run,
+            markers,
+            pass_time_sigma_s,
+            json,
+        } => {
+            if !(pass_time_sigma_s.is_finite() && pass_time_sigma_s >= 0.0) {
+                anyhow::bail!(
+                    "--pass-time-sigma-s {pass_time_sigma_s} must be a finite number >= 0"
+                );
+            }
+            let cfg = pignav::markers::check::CheckConfig {
+                pass_time_sigma_s,
+                ..Default::default()
+            };
+            let r = pignav::cmd::check_markers::check_run(&run, &markers, &cfg)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                print!("{}", pignav::cmd::check_markers::table(&r));
             }
         }
     }

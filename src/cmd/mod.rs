@@ -1,4 +1,5 @@
 //! The work behind each CLI command: file handling and orchestration around
 //! the pure library modules. `main.rs` only parses arguments and maps errors.
 
+pub mod check_markers;
 pub mod simulate;
