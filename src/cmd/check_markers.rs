@@ -366,9 +366,10 @@ pub fn table(r: &CheckReport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "odometer scale {:+.4} % (median of the pairs), heading offset of the odometric frame {:+.3} deg; \
+        "odometer scale {:+.4} ± {:.4} % (median of the pairs), heading offset of the odometric frame {:+.3} deg; \
          threshold chi2(3 dof) {:.2} (false-alarm probability 1e-3)",
         r.odometer_scale * 100.0,
+        r.odometer_scale_sigma * 100.0,
         r.heading_offset_deg,
         r.chi2_threshold
     );

@@ -17,7 +17,9 @@
 //! 1. Consecutive passed markers form pairs. The odometer's common scale
 //!    error (`k`, the same for every pair: per-wheel scale errors are
 //!    constant) is the median over the pairs of |o|/|s| − 1 (odometric chord
-//!    `o`, surveyed chord `s`); the common heading offset of the odometric
+//!    `o`, surveyed chord `s`), with three pairs or more (its 1σ, 1.2533 σ/√N,
+//!    enters every pair; with fewer pairs k = 0 and the sensor class, 0.3 %,
+//!    is its 1σ); the common heading offset of the odometric
 //!    frame (initial heading from the launch-trap baseline, ~1°) is the median
 //!    of the chords' heading differences. Both medians are robust to a
 //!    minority of bad pairs.
@@ -87,6 +89,8 @@ pub struct CheckConfig {
     pub pass_time_sigma_s: f64,
     /// 1σ relative odometer scale variation left after the common scale, per pair.
     pub scale_sigma: f64,
+    /// 1σ of the odometer scale when fewer than three pairs cannot estimate it.
+    pub scale_prior: f64,
     /// 1σ odometer slip per radian of turning between the passes, m/rad.
     pub slip_sigma_m_per_rad: f64,
     /// 1σ along-chord floor, m.
@@ -111,6 +115,8 @@ impl Default for CheckConfig {
             pass_time_sigma_s: 0.05,
             // 0.12 % over a 200 m wheel exclusion is 0.25 m; 2e-4 of a 1 km pair is 0.2 m.
             scale_sigma: 2.0e-4,
+            // Per-wheel scale class 0.3 % (src/sim/errors.rs).
+            scale_prior: 3.0e-3,
             // Up to 1 m of one of three wheels in a 90° (1.57 rad) bend: ≤ 0.21 m/rad.
             slip_sigma_m_per_rad: 0.15,
             along_floor_m: 0.05,
@@ -198,8 +204,11 @@ pub struct MarkerCheck {
 /// The whole verification.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct CheckReport {
-    /// Odometer scale error estimated from the pairs (median), dimensionless.
+    /// Odometer scale error estimated from the pairs (median), dimensionless
+    /// (0 with fewer than three pairs).
     pub odometer_scale: f64,
+    /// Its 1σ.
+    pub odometer_scale_sigma: f64,
     /// Heading offset of the odometric frame (median), deg.
     pub heading_offset_deg: f64,
     pub chi2_threshold: f64,
@@ -305,6 +314,8 @@ struct Checker<'a> {
     nodes: Vec<Node>,
     cfg: &'a CheckConfig,
     scale: f64,
+    /// 1σ of the common scale estimate.
+    scale_sigma_est: f64,
     heading_rad: f64,
     /// Earth rate in the launch ENU frame, rad/s.
     omega_ie: Vector3<f64>,
@@ -342,6 +353,7 @@ impl Checker<'_> {
         let var_along = (c.pass_time_sigma_s * a.obs.speed_m_s).powi(2)
             + (c.pass_time_sigma_s * b.obs.speed_m_s).powi(2)
             + (c.scale_sigma * path).powi(2)
+            + (self.scale_sigma_est * path).powi(2)
             + (c.slip_sigma_m_per_rad * turn).powi(2)
             + c.along_floor_m.powi(2);
         let var_cross = (c.direction_sigma_rad * o.norm()).powi(2) + c.along_floor_m.powi(2);
@@ -601,6 +613,7 @@ pub fn check_markers(
 
     // Common scale and heading from the consecutive pairs (medians).
     let mut ratios = vec![];
+    let mut ratio_sigmas = vec![];
     let mut dheads = vec![];
     for w in nodes.windows(2) {
         let o = w[1].obs.disp_enu_m - w[0].obs.disp_enu_m;
@@ -609,9 +622,28 @@ pub fn check_markers(
         if s.norm() >= 50.0 && o.norm() > 0.0 {
             ratios.push(o.norm() / s.norm());
             dheads.push(wrap_pi(s.y.atan2(s.x) - o.y.atan2(o.x)));
+            let path = (w[1].obs.path_m - w[0].obs.path_m).abs();
+            let var = (cfg.pass_time_sigma_s * w[0].obs.speed_m_s).powi(2)
+                + (cfg.pass_time_sigma_s * w[1].obs.speed_m_s).powi(2)
+                + (cfg.scale_sigma * path).powi(2)
+                + w[0].cov[(0, 0)]
+                + w[1].cov[(0, 0)];
+            ratio_sigmas.push(var.sqrt() / s.norm());
         }
     }
-    let scale = median(ratios).map(|r| r - 1.0).unwrap_or(0.0);
+    // The common scale: the median of three or more pairs, whose own 1σ
+    // (1.2533 σ/√N for a median) enters every pair; with fewer, nothing is
+    // estimated (one pair would absorb its own disagreement) and the sensor
+    // class bounds it.
+    let (scale, scale_sigma_est) = if ratios.len() >= 3 {
+        let n = ratios.len() as f64;
+        (
+            median(ratios).map(|r| r - 1.0).unwrap_or(0.0),
+            1.2533 * median(ratio_sigmas).unwrap_or(0.0) / n.sqrt(),
+        )
+    } else {
+        (0.0, cfg.scale_prior)
+    };
     // Centre on the circular mean first so the median does not straddle ±π.
     let centre = {
         let (s, c) = dheads
@@ -630,6 +662,7 @@ pub fn check_markers(
         nodes,
         cfg,
         scale,
+        scale_sigma_est,
         heading_rad,
         omega_ie: earth_rate_enu_rad_s(origin.lat_rad),
         aligned_at_s: aligned_at_ns as f64 * 1e-9,
@@ -706,6 +739,7 @@ pub fn check_markers(
         .collect();
     CheckReport {
         odometer_scale: scale,
+        odometer_scale_sigma: scale_sigma_est,
         heading_offset_deg: heading_rad.to_degrees(),
         chi2_threshold: cfg.chi2_threshold,
         pairs,
@@ -716,5 +750,279 @@ pub fn check_markers(
         repeated_passes,
         never_passed,
         config: cfg.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::earth::geodetic_at_enu;
+    use crate::markers::survey::SurveyMarker;
+    use crate::sim::rng::Rng;
+
+    const SPEED_M_S: f64 = 2.0;
+
+    fn origin() -> Geodetic {
+        Geodetic::from_deg(52.0, 48.0, 100.0)
+    }
+
+    /// A synthetic run: markers at the given true ENU positions and chainages,
+    /// passed at 2 m/s from t = 1000 s; the odometer counts `1 + scale` of the
+    /// true path, the odometric displacement is the true one × (1 + scale)
+    /// (a frame without drift: heading offset 0, so no Earth-rate term).
+    struct Synth {
+        survey: Survey,
+        passes: Vec<PassObs>,
+    }
+
+    fn synth(points: &[(Vector3<f64>, f64, f64)], scale: f64) -> Synth {
+        let o = origin();
+        let mut survey = Survey::default();
+        let mut passes = vec![];
+        survey.markers.push(SurveyMarker {
+            id: "LS".into(),
+            latitude_deg: o.lat_rad.to_degrees(),
+            longitude_deg: o.lon_rad.to_degrees(),
+            height_m: o.height_m,
+            sigma_horizontal_m: 0.1,
+            sigma_vertical_m: 0.15,
+            kind: MarkerKind::LaunchStart,
+        });
+        for (k, (p, chainage_m, turn_rad)) in points.iter().enumerate() {
+            let id = format!("M{k:02}");
+            let g = geodetic_at_enu(&o, p);
+            survey.markers.push(SurveyMarker {
+                id: id.clone(),
+                latitude_deg: g.lat_rad.to_degrees(),
+                longitude_deg: g.lon_rad.to_degrees(),
+                height_m: g.height_m,
+                sigma_horizontal_m: 0.1,
+                sigma_vertical_m: 0.15,
+                kind: MarkerKind::Marker,
+            });
+            passes.push(PassObs {
+                id,
+                t_ns: ((1000.0 + chainage_m / SPEED_M_S) * 1e9) as u64,
+                path_m: chainage_m * (1.0 + scale),
+                disp_enu_m: p * (1.0 + scale),
+                speed_m_s: SPEED_M_S,
+                turn_rad: *turn_rad,
+            });
+        }
+        Synth { survey, passes }
+    }
+
+    /// Straight pipe at azimuth 30°, markers every 1000 m, rising 1 %.
+    fn straight(n: usize) -> Vec<(Vector3<f64>, f64, f64)> {
+        let (s, c) = 30f64.to_radians().sin_cos();
+        (1..=n)
+            .map(|k| {
+                let d = 1000.0 * k as f64;
+                (Vector3::new(s * d, c * d, 0.01 * d), d * 1.00005, 0.0)
+            })
+            .collect()
+    }
+
+    fn run(s: &Synth) -> CheckReport {
+        check_markers(
+            &s.passes,
+            &s.survey,
+            &origin(),
+            1_000_000_000_000,
+            &CheckConfig::default(),
+        )
+    }
+
+    /// Moves marker `id` of the survey by `enu_m`.
+    fn shift(s: &mut Synth, id: &str, enu_m: Vector3<f64>) {
+        let o = origin();
+        let m = s.survey.markers.iter_mut().find(|m| m.id == id).unwrap();
+        let g = Geodetic::from_deg(m.latitude_deg, m.longitude_deg, m.height_m);
+        let moved = geodetic_at_enu(&o, &(enu_from(&o, &g) + enu_m));
+        m.latitude_deg = moved.lat_rad.to_degrees();
+        m.longitude_deg = moved.lon_rad.to_degrees();
+        m.height_m = moved.height_m;
+    }
+
+    #[test]
+    fn straight_exact_run_is_consistent_and_gives_the_scale() {
+        let s = synth(&straight(10), 0.003);
+        let r = run(&s);
+        // Exact data: the median scale is the simulated one to rounding
+        // (ENU ↔ geodetic round trips are exact to ~1e-9 m over 10 km).
+        assert!(
+            (r.odometer_scale - 0.003).abs() < 1e-9,
+            "{}",
+            r.odometer_scale
+        );
+        assert!(r.heading_offset_deg.abs() < 1e-9);
+        assert!(r.suspects.is_empty() && r.unresolved.is_empty());
+        assert_eq!(r.pairs.len(), 9);
+        for p in &r.pairs {
+            assert!(p.consistent, "{p:?}");
+            assert!(p.difference_m.abs() < 1e-6, "{p:?}");
+            // 1σ along a 1 km pair: pass time 0.05 s × 2 m/s twice (0.141 m),
+            // 2e-4 × 1000 m (0.2 m), floor 0.05 m, survey 0.1 m twice (0.141 m),
+            // and the median scale's own 1σ, 1.2533 × 0.283 m / √9 (0.118 m).
+            let med = 1.2533 * (0.08f64).sqrt() / 3.0;
+            let expect =
+                (2.0 * 0.1f64.powi(2) + 0.2f64.powi(2) + 0.05f64.powi(2) + 0.02 + med * med).sqrt();
+            assert!(
+                (p.sigma_m - expect).abs() < 0.01,
+                "{} vs {expect}",
+                p.sigma_m
+            );
+        }
+        assert!(r.markers.iter().all(|m| m.verdict == "consistent"));
+    }
+
+    #[test]
+    fn curved_pipe_chord_is_not_the_path_length() {
+        // Horizontal circle of radius 600 m turning 1.5 rad, then a vertical
+        // crest: markers every 250 m of arc. The odometer path exceeds the
+        // chord by (θ/2)/sin(θ/2) − 1 per pair; the odometric chord (the
+        // integrated direction) must match the survey exactly all the same.
+        let r0 = 600.0;
+        let mut pts = vec![];
+        for k in 1..=12 {
+            let s_m = 250.0 * k as f64;
+            let a = (s_m / r0).min(1.5);
+            let beyond = (s_m - 1.5 * r0).max(0.0);
+            let on_arc = Vector3::new(r0 * (1.0 - a.cos()), r0 * a.sin(), 0.0);
+            let dir = Vector3::new(1.5f64.sin(), 1.5f64.cos(), 0.0);
+            let crest = 40.0 * (std::f64::consts::PI * beyond / 1000.0).sin();
+            pts.push((on_arc + dir * beyond + Vector3::z() * crest, s_m, a));
+        }
+        let s = synth(&pts, 0.0);
+        let r = run(&s);
+        assert!(r.suspects.is_empty(), "{:?}", r.suspects);
+        let first = &r.pairs[0];
+        let theta = 250.0 / r0;
+        let excess = (theta / 2.0) / (theta / 2.0).sin() - 1.0;
+        // Path 250 m vs chord 2 r sin(θ/2): the arc excess is geometry, exact
+        // to the ENU round trip.
+        assert!(
+            (first.arc_excess - excess).abs() < 1e-9,
+            "{}",
+            first.arc_excess
+        );
+        assert!(first.odometer_path_m - first.survey_m > 1.0);
+        for p in &r.pairs {
+            assert!(p.difference_m.abs() < 1e-6, "{p:?}");
+            assert!(p.consistent, "{p:?}");
+        }
+    }
+
+    #[test]
+    fn a_marker_shifted_sideways_by_2_m_is_found() {
+        let mut s = synth(&straight(10), 0.002);
+        // 2 m across a 1 km chord changes its length by 2 mm: only the
+        // direction test can see it.
+        let (sn, cs) = 30f64.to_radians().sin_cos();
+        shift(&mut s, "M04", Vector3::new(cs, -sn, 0.0) * 2.0);
+        let r = run(&s);
+        assert_eq!(r.suspects, vec!["M04".to_string()]);
+        let m = r.markers.iter().find(|m| m.id == "M04").unwrap();
+        // The leave-one-out residual is the shift: exact data elsewhere.
+        assert!((m.residual_cross_m.abs() - 2.0).abs() < 0.05, "{m:?}");
+        assert!(m.chi2_without.unwrap() < 1.0);
+        let inconsistent: Vec<_> = r.pairs.iter().filter(|p| !p.consistent).collect();
+        assert_eq!(inconsistent.len(), 2, "both pairs of M04: {inconsistent:?}");
+        assert!(
+            inconsistent
+                .iter()
+                .all(|p| p.from == "M04" || p.to == "M04")
+        );
+    }
+
+    #[test]
+    fn a_marker_shifted_along_is_found_by_the_distance() {
+        let mut s = synth(&straight(10), 0.002);
+        let (sn, cs) = 30f64.to_radians().sin_cos();
+        shift(&mut s, "M06", Vector3::new(sn, cs, 0.0) * 2.0);
+        let r = run(&s);
+        assert_eq!(r.suspects, vec!["M06".to_string()]);
+        let p = r.pairs.iter().find(|p| p.to == "M06").unwrap();
+        // The pair into M06 is 2 m longer in the survey.
+        assert!((p.difference_m + 2.0).abs() < 0.01, "{p:?}");
+        assert!(p.normalized < -3.0);
+    }
+
+    #[test]
+    fn swapped_neighbour_ids_are_both_found() {
+        let mut s = synth(&straight(10), 0.002);
+        let (a, b) = (3, 4);
+        let ida = s.survey.markers[a + 1].id.clone();
+        let idb = s.survey.markers[b + 1].id.clone();
+        s.survey.markers[a + 1].id = idb.clone();
+        s.survey.markers[b + 1].id = ida.clone();
+        let r = run(&s);
+        let mut got = r.suspects.clone();
+        got.sort();
+        assert_eq!(got, vec![ida, idb]);
+    }
+
+    #[test]
+    fn noise_at_the_modelled_level_gives_no_suspect() {
+        // Survey noise 0.1 m / 0.15 m, pass-time jitter 0.05 s at 2 m/s: a
+        // 3-sigma-class test at p = 1e-3 over 30 markers flags none with
+        // these draws (the expectation is 0.03).
+        let mut s = synth(&straight(30), 0.001);
+        let mut rng = Rng::new(7, crate::sim::rng::Stream::Markers);
+        for k in 0..30 {
+            let id = format!("M{k:02}");
+            shift(
+                &mut s,
+                &id,
+                Vector3::new(rng.gauss(0.1), rng.gauss(0.1), rng.gauss(0.15)),
+            );
+            let (sn, cs) = 30f64.to_radians().sin_cos();
+            let jitter_m = rng.gauss(0.05) * SPEED_M_S;
+            s.passes[k].disp_enu_m += Vector3::new(sn, cs, 0.0) * jitter_m;
+            s.passes[k].path_m += jitter_m;
+        }
+        let r = run(&s);
+        assert!(r.suspects.is_empty(), "{:?}", r.suspects);
+        // The scale comes through the noise: ±0.3 m on 1 km pairs, median of 29.
+        assert!(
+            (r.odometer_scale - 0.001).abs() < 2e-4,
+            "{}",
+            r.odometer_scale
+        );
+    }
+
+    #[test]
+    fn unknown_repeated_and_never_passed_ids_are_reported() {
+        let mut s = synth(&straight(6), 0.0);
+        s.passes[2].id = "X99".into();
+        let mut again = s.passes[4].clone();
+        again.t_ns += 1_000_000_000;
+        s.passes.push(again);
+        let r = run(&s);
+        assert_eq!(r.unknown_passes.len(), 1);
+        assert_eq!(r.unknown_passes[0].id, "X99");
+        assert_eq!(r.repeated_passes.len(), 2);
+        assert!(r.repeated_passes.iter().all(|p| p.id == "M04"));
+        // M04 was passed (twice): it is reported as repeated, not as never passed.
+        assert_eq!(r.never_passed, vec!["M02".to_string()]);
+        // The chain skips them: M00, M01, M03, M05.
+        let ids: Vec<_> = r.markers.iter().map(|m| m.id.as_str()).collect();
+        assert_eq!(ids, ["M00", "M01", "M03", "M05"]);
+        assert!(r.suspects.is_empty());
+    }
+
+    #[test]
+    fn two_markers_that_disagree_are_unresolved() {
+        // One pair: the distance disagrees by 20 m, more than the odometer's
+        // scale class (0.3 % of 1 km = 3 m, not estimable from one pair)
+        // explains, but no neighbour can say which end is wrong. (Its
+        // direction is not tested: with no other chord the frame's rotation
+        // is only known to its 0.01 rad prior.)
+        let mut s = synth(&straight(2), 0.0);
+        let (sn, cs) = 30f64.to_radians().sin_cos();
+        shift(&mut s, "M01", Vector3::new(sn, cs, 0.0) * 20.0);
+        let r = run(&s);
+        assert!(r.suspects.is_empty());
+        assert_eq!(r.unresolved.len(), 2, "{:?}", r.unresolved);
     }
 }
