@@ -23,11 +23,12 @@
 //!    frame (initial heading from the launch-trap baseline, ~1°) is the median
 //!    of the chords' heading differences. Both medians are robust to a
 //!    minority of bad pairs.
-//! 2. What is left of the odometric frame's error is a slow rotation (gyro
-//!    drift; Earth-rate compensation with the baseline heading's error), fitted
-//!    locally as ρ(t) = ρ0 + ρ1 (t − t_ref) (small angles, least squares with
-//!    a prior) on the neighbouring pairs that do not involve the markers under
-//!    test.
+//! 2. The Earth-rate term of the heading offset is taken out exactly (see
+//!    the error model). What is left of the odometric frame's error is a
+//!    small, slow rotation (levelling error, gyro bias drift), fitted as
+//!    ρ(t) = ρ0 + ρ1 (t − t_ref) (small angles; iteratively reweighted least
+//!    squares, Huber then Tukey, with a prior) on all the chords of the chain
+//!    that do not involve the markers under test.
 //! 3. Pair test: residual e = s − (I + [ρ×]) o/(1 + k) with covariance
 //!    S = Σ_survey(i) + Σ_survey(j) + Σ_odometer + rotation-fit term;
 //!    χ² = eᵀS⁻¹e with 3 degrees of freedom. The along-chord component is the
@@ -95,11 +96,11 @@ pub struct CheckConfig {
     pub slip_sigma_m_per_rad: f64,
     /// 1σ along-chord floor, m.
     pub along_floor_m: f64,
-    /// 1σ direction error of a chord after the local rotation fit, rad.
+    /// 1σ direction error of a chord after the rotation fit, rad.
     pub direction_sigma_rad: f64,
-    /// Prior 1σ of the local rotation offset after the common heading, rad.
+    /// Prior 1σ of the rotation offset after the common heading, rad.
     pub rotation_prior_rad: f64,
-    /// Prior 1σ of the local rotation rate, rad/s.
+    /// Prior 1σ of the rotation rate, rad/s.
     pub rotation_rate_prior_rad_s: f64,
     /// Huber threshold of the rotation fit's first iterations, Mahalanobis units.
     pub huber_k: f64,
@@ -120,9 +121,8 @@ impl Default for CheckConfig {
             // Up to 1 m of one of three wheels in a 90° (1.57 rad) bend: ≤ 0.21 m/rad.
             slip_sigma_m_per_rad: 0.15,
             along_floor_m: 0.05,
-            // Gyro drift 0.05 deg/h and Earth-rate compensation with a 1° heading
-            // error drift the frame by ~1e-6 rad/s; its curvature over the fit window
-            // (±3 pairs) and the odometer/IMU axis alignment leave ~1e-4 rad.
+            // What the linear drift model leaves (Gauss-Markov gyro drift, 0.01 deg/h
+            // over 1 h: 5e-5 rad) and the odometer/IMU axis alignment: ~1e-4 rad.
             direction_sigma_rad: 1.0e-4,
             // The common heading is removed first; what is left is the levelling error.
             rotation_prior_rad: 0.01,
@@ -442,7 +442,7 @@ impl Checker<'_> {
         rot
     }
 
-    /// The chord with the local rotation applied: predicted odometric vector
+    /// The chord with the fitted rotation applied: predicted odometric vector
     /// and its covariance (odometer + rotation fit), m².
     fn rotated(&self, ch: &Chord, rot: &Rot) -> (Vector3<f64>, Matrix3<f64>) {
         let tau = (ch.t_mid_s - rot.t_ref_s) * 1e-3;
