@@ -18,6 +18,9 @@
 //! Increments are positive in either direction of time, so the same code
 //! serves the forward and the backward filter.
 
+/// Odometer window length, ns: path lengths are taken over ~0.1 s.
+pub const WINDOW_NS: u64 = 100_000_000;
+
 /// One closed window.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OdoStep {

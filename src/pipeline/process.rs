@@ -391,7 +391,7 @@ fn point_from(state: NavState, p: &Cov9, distance_m: f64) -> NavPoint {
 // ---------------------------------------------------------------- odometer
 
 /// Odometer window length, ns.
-const ODO_WINDOW_NS: u64 = 100_000_000;
+const ODO_WINDOW_NS: u64 = crate::odometer::WINDOW_NS;
 
 /// Wheel distance from the pipe axis when the run does not give the pipe's
 /// outer diameter, m (a 56" pipe: generous, it only widens the bend tolerance).
