@@ -291,6 +291,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     s.output.display()
                 );
             }
+            if !quiet && s.quality.max_normalized > 0.0 {
+                let q = &s.quality;
+                eprintln!(
+                    "process: forward/backward separation beyond 3 sigma on {:.1} % of the route (peak {:.1} sigma){}",
+                    100.0 * q.share_beyond_3_sigma,
+                    q.max_normalized,
+                    if q.worst_stretches.is_empty() {
+                        String::new()
+                    } else {
+                        format!(
+                            "; worst stretches: {}",
+                            q.worst_stretches
+                                .iter()
+                                .map(|(a, b, n)| format!("{a:.0}-{b:.0} m ({n:.1} sigma)"))
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        )
+                    }
+                );
+            }
             if cross_validate && !quiet {
                 eprintln!(
                     "leave-one-out marker residuals (survey minus the solution without the marker):"

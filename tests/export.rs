@@ -676,6 +676,7 @@ fn layout_reads_only_channels_of_the_processed_fixture() {
             "/nav/events" => "foxglove.Log",
             "/nav/smoothed" => "pignav.v1.NavState",
             "/nav/curvature" => "pignav.v1.CurvatureSample",
+            "/nav/separation" => "pignav.v1.Separation",
             t => panic!("unexpected topic {t}"),
         };
         assert_eq!(schema.name, want, "{topic}");

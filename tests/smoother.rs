@@ -245,3 +245,59 @@ fn cross_validation_checks_every_used_marker_without_it() {
         .sum();
     assert!(n > 0 && n as usize <= cv.len(), "{classes}");
 }
+
+#[test]
+fn separation_is_backward_minus_forward_and_small_on_a_clean_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.mcap");
+    let survey = fixture("markers.csv");
+    process(&survey, &out, &["--diagnostics"]);
+    let read = |topic: &str| -> Vec<NavState> {
+        IndexedMessages::open(&out, &[topic], None, Order::Forward)
+            .unwrap()
+            .map(|m| m.unwrap().decode().unwrap())
+            .collect()
+    };
+    let (f, b, s) = (
+        read("/nav/forward"),
+        read("/nav/backward"),
+        read("/nav/smoothed"),
+    );
+    let sep: Vec<pignav::msg::Separation> =
+        IndexedMessages::open(&out, &["/nav/separation"], None, Order::Forward)
+            .unwrap()
+            .map(|m| m.unwrap().decode().unwrap())
+            .collect();
+    // One per /nav/smoothed epoch.
+    assert_eq!(sep.len(), s.len());
+    let geo = |n: &NavState| {
+        pignav::earth::Geodetic::from_deg(n.latitude_deg, n.longitude_deg, n.height_m)
+    };
+    let mut beyond = 0usize;
+    for ((m, f), b) in sep.iter().zip(&f).zip(&b) {
+        assert_eq!(m.timestamp_ns, f.timestamp_ns);
+        // Backward minus forward, to 1 mm (the NavState's own degree rounding is far finer).
+        let d = pignav::earth::enu_from(&geo(f), &geo(b));
+        let p = m.position_enu_m.unwrap();
+        assert!((d.x - p.x).abs() < 1e-3 && (d.y - p.y).abs() < 1e-3 && (d.z - p.z).abs() < 1e-3);
+        // Normalized by the combined sigma of the two filters.
+        let (sf, sb) = (f.position_sigma_enu.unwrap(), b.position_sigma_enu.unwrap());
+        let n = m.position_normalized.unwrap();
+        assert!((n.x - p.x / sf.x.hypot(sb.x)).abs() < 1e-6, "{m:?}");
+        if n.x.abs().max(n.y.abs()).max(n.z.abs()) > 3.0 {
+            beyond += 1;
+        }
+    }
+    // Two filters with honest sigmas agree within 3 combined sigmas almost
+    // everywhere on a clean run (0 % today; 5 % allows a bend or a stall).
+    assert!(
+        beyond * 20 < sep.len(),
+        "{beyond} of {} beyond 3 sigma",
+        sep.len()
+    );
+    let meta = pignav::io::read_metadata(&out, "pignav.processing")
+        .unwrap()
+        .unwrap();
+    let q: serde_json::Value = serde_json::from_str(&meta["quality"]).unwrap();
+    assert!(q["share_beyond_3_sigma"].as_f64().unwrap() < 0.05, "{q}");
+}

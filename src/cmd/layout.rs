@@ -1,7 +1,8 @@
 //! `pignav layout`: a Foxglove layout for the output of `pignav process`: a
 //! Map (`/nav/fix`, `/nav/route`), a 3-D view following the tool (`/nav/pose`
 //! in `launch_enu`, frame `pig` from `/tf`), plots of height, position sigmas
-//! and bending strain against time, and the log of `/nav/events`.
+//! and bending strain against time, the forward/backward separation in sigmas
+//! (`/nav/separation`), and the log of `/nav/events`.
 
 use std::path::Path;
 
@@ -68,6 +69,11 @@ pub fn layout_json() -> Value {
                 path("/nav/curvature.strain_h", "horizontal"),
                 path("/nav/curvature.strain_v", "vertical"),
             ]),
+            "Plot!separation": plot("Forward/backward separation (sigmas)", vec![
+                path("/nav/separation.position_normalized.x", "east"),
+                path("/nav/separation.position_normalized.y", "north"),
+                path("/nav/separation.position_normalized.z", "up"),
+            ]),
             "RosOut!events": {"topicToRender": "/nav/events", "minLogLevel": 1, "searchTerms": []},
         },
         "globalVariables": {},
@@ -89,7 +95,11 @@ pub fn layout_json() -> Value {
                 },
                 "second": {
                     "direction": "row",
-                    "first": "Plot!strain",
+                    "first": {
+                        "direction": "column",
+                        "first": "Plot!strain",
+                        "second": "Plot!separation",
+                    },
                     "second": "RosOut!events",
                 },
                 "splitPercentage": 65,

@@ -9,7 +9,7 @@ pub mod pb {
 
 pub use pb::{
     CurvatureSample, ImuSample, MarkerPass, MarkerResidual, NavState, OdometerSample, Quaternion,
-    Vector3,
+    Separation, Vector3,
 };
 
 /// Binary FileDescriptorSet of every `pignav.v1` file (imports included).
@@ -48,7 +48,8 @@ pignav_schema!(
     MarkerPass,
     NavState,
     MarkerResidual,
-    CurvatureSample
+    CurvatureSample,
+    Separation
 );
 
 macro_rules! foxglove_schema {

@@ -101,6 +101,8 @@ pub struct ProcessSummary {
     pub warnings: usize,
     /// Leave-one-out residuals by marker spacing class.
     pub crossval: Vec<CrossValClass>,
+    /// Forward/backward separation of the run.
+    pub quality: SeparationQuality,
 }
 
 /// Leave-one-out residuals of the markers in one spacing class (the spacing
@@ -1422,6 +1424,13 @@ fn write_output(
         super::curvature::outer_diameter_of(run_meta.as_ref()),
     )?;
     let ch_tf = writer.channel::<foxglove::messages::FrameTransform>(super::viewer::TF_TOPIC)?;
+    // /nav/separation: written whenever there is a backward filter.
+    let ch_sep = if merged.is_some() {
+        Some(writer.channel::<msg::Separation>("/nav/separation")?)
+    } else {
+        None
+    };
+    let mut sep_stats = SeparationStats::default();
     let ch_diag = if opts.diagnostics {
         Some((
             writer.channel::<msg::NavState>("/nav/forward")?,
@@ -1477,6 +1486,11 @@ fn write_output(
         if let (Some((cf, cb)), Some((f, b))) = (&ch_diag, diag) {
             writer.write(cf, t, &nav_msg(f, true))?;
             writer.write(cb, t, &nav_msg(b, true))?;
+        }
+        if let (Some(ch), Some((f, b))) = (&ch_sep, diag) {
+            let m = separation(f, b, p.distance_m);
+            sep_stats.add(&m);
+            writer.write(ch, t, &m)?;
         }
         let c = s.dcm();
         let q0 = quat_from_dcm(&(r0 * ecef_to_enu_matrix(&s.pos).transpose() * c));
@@ -1791,6 +1805,8 @@ fn write_output(
     meta.insert("alignment".to_string(), serde_json::to_string(alignment)?);
     meta.insert("markers_used".to_string(), used_count.to_string());
     meta.insert("markers_rejected".to_string(), rejected_count.to_string());
+    let quality = sep_stats.finish();
+    meta.insert("quality".to_string(), serde_json::to_string(&quality)?);
     meta.insert(
         "crossval".to_string(),
         serde_json::to_string(&crossval.classes)?,
@@ -1806,7 +1822,108 @@ fn write_output(
         markers_rejected: rejected_count,
         warnings,
         crossval: crossval.classes,
+        quality,
     })
+}
+
+/// Backward minus forward at one epoch, raw and normalized by the combined
+/// 1σ of the two filters (their errors are independent: each uses the
+/// markers on its own side).
+fn separation(f: &NavPoint, b: &NavPoint, distance_m: f64) -> msg::Separation {
+    let d = enu_from(&f.state.pos, &b.state.pos);
+    let sp = f.pos_sigma_m.zip_map(&b.pos_sigma_m, f64::hypot);
+    let ef = euler_from_dcm(&f.state.dcm());
+    let eb = euler_from_dcm(&b.state.dcm());
+    let wrap = |x: f64| {
+        let y = x.rem_euclid(std::f64::consts::TAU);
+        if y > std::f64::consts::PI {
+            y - std::f64::consts::TAU
+        } else {
+            y
+        }
+    };
+    let da = Vector3::new(
+        wrap(eb.heading_rad - ef.heading_rad),
+        eb.pitch_rad - ef.pitch_rad,
+        wrap(eb.roll_rad - ef.roll_rad),
+    );
+    let sa = f.att_sigma_rad.zip_map(&b.att_sigma_rad, f64::hypot);
+    let norm =
+        |x: Vector3<f64>, s: Vector3<f64>| x.zip_map(&s, |x, s| if s > 0.0 { x / s } else { 0.0 });
+    msg::Separation {
+        timestamp_ns: f.state.t_ns,
+        distance_m,
+        position_enu_m: Some(d.into()),
+        attitude_deg: Some(da.map(f64::to_degrees).into()),
+        position_normalized: Some(norm(d, sp).into()),
+        attitude_normalized: Some(norm(da, sa).into()),
+    }
+}
+
+/// Normalized separation beyond which a stretch is weak.
+const SEPARATION_WEAK: f64 = 3.0;
+
+/// The run's separation quality: the share of the route (by chainage) where
+/// the two filters' positions disagree beyond 3 combined sigmas on some
+/// axis, and the worst such stretches.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct SeparationQuality {
+    /// Share of the travelled chainage with a position separation beyond 3σ.
+    pub share_beyond_3_sigma: f64,
+    /// Largest normalized position separation (any axis).
+    pub max_normalized: f64,
+    /// Up to five stretches beyond 3σ, worst first: (from m, to m, peak).
+    pub worst_stretches: Vec<(f64, f64, f64)>,
+}
+
+#[derive(Default)]
+struct SeparationStats {
+    last_distance_m: Option<f64>,
+    total_m: f64,
+    weak_m: f64,
+    max: f64,
+    open: Option<(f64, f64, f64)>,
+    stretches: Vec<(f64, f64, f64)>,
+}
+
+impl SeparationStats {
+    fn add(&mut self, m: &msg::Separation) {
+        let n = m
+            .position_normalized
+            .as_ref()
+            .map(|v| v.x.abs().max(v.y.abs()).max(v.z.abs()))
+            .unwrap_or(0.0);
+        let d = m.distance_m;
+        let step = self.last_distance_m.map(|l| (d - l).abs()).unwrap_or(0.0);
+        self.last_distance_m = Some(d);
+        self.total_m += step;
+        self.max = self.max.max(n);
+        if n > SEPARATION_WEAK {
+            self.weak_m += step;
+            let o = self.open.get_or_insert((d, d, n));
+            o.1 = d;
+            o.2 = o.2.max(n);
+        } else if let Some(o) = self.open.take() {
+            self.stretches.push(o);
+        }
+    }
+
+    fn finish(mut self) -> SeparationQuality {
+        if let Some(o) = self.open.take() {
+            self.stretches.push(o);
+        }
+        self.stretches.sort_by(|a, b| b.2.total_cmp(&a.2));
+        self.stretches.truncate(5);
+        SeparationQuality {
+            share_beyond_3_sigma: if self.total_m > 0.0 {
+                self.weak_m / self.total_m
+            } else {
+                0.0
+            },
+            max_normalized: self.max,
+            worst_stretches: self.stretches,
+        }
+    }
 }
 
 struct CrossValidation {
