@@ -244,6 +244,18 @@ fn cross_validation_checks_every_used_marker_without_it() {
         .map(|c| c["markers"].as_u64().unwrap())
         .sum();
     assert!(n > 0 && n as usize <= cv.len(), "{classes}");
+    // evaluate compares them with the truth: the residual holds the
+    // prediction's true error plus the survey error (0.10 m per axis) and the
+    // pass-time jitter (0.05 s × 3 m/s), so its 80 % level is at least the
+    // true error's and within 1 m of it on this fixture.
+    let e = evaluate(&out, &survey);
+    let c = &e["crossval"];
+    assert_eq!(c["markers"].as_u64().unwrap() as usize, cv.len(), "{c}");
+    let (r, t) = (
+        c["residual_h80_m"].as_f64().unwrap(),
+        c["true_error_h80_m"].as_f64().unwrap(),
+    );
+    assert!(r >= 0.8 * t && r < t + 1.0, "{c}");
 }
 
 #[test]

@@ -294,7 +294,7 @@ def run_case(case: Case, args: argparse.Namespace) -> CaseResult:
     out = directory / "out.mcap"
     markers = directory / "markers.csv"
     cmd = [args.pignav, "process", str(directory / "run.mcap"), "--markers", str(markers),
-           "-o", str(out), "--force", "-q", "--aiding", args.aiding, "--diagnostics",
+           "-o", str(out), "--force", "-q", "--aiding", args.aiding, "--diagnostics", "--cross-validate",
            *args.extra_process_args]
     _, process_s = run_step(case, "process", cmd)
     log(f"[{case.name}] process {process_s:.1f} s")
@@ -437,6 +437,8 @@ class SpacingSummary:
     used_markers: list[float] = dataclasses.field(default_factory=list)
     # H80 in the middle third of the marker intervals: forward / smoothed.
     mid_gain: list[float] = dataclasses.field(default_factory=list)
+    # Leave-one-out: residual H80 / true error H80 of the prediction.
+    loo_ratio: list[float] = dataclasses.field(default_factory=list)
     all_h80: list[float] = dataclasses.field(default_factory=list)
     all_h95: list[float] = dataclasses.field(default_factory=list)
     all_v80: list[float] = dataclasses.field(default_factory=list)
@@ -464,6 +466,9 @@ def summarize(spacing_m: float, results: list[CaseResult]) -> SpacingSummary:
             if c.get("middle_third") and fc is not None and fc.get("middle_third"):
                 s.mid_gain.append(ratio(fc["middle_third"]["horizontal_m"]["p80"],
                                         c["middle_third"]["horizontal_m"]["p80"]))
+        cv = e.get("crossval")
+        if cv:
+            s.loo_ratio.append(ratio(cv["residual_h80_m"], cv["true_error_h80_m"]))
         if e["within_80_bound"] is not None:
             s.inside_h.append(100 * e["within_80_bound"]["horizontal"])
             s.inside_v.append(100 * e["within_80_bound"]["vertical"])
@@ -502,6 +507,7 @@ def class_table(summaries: list[SpacingSummary]) -> str:
     """The main table: figures of the matching spacing class."""
     header = ["spacing m", "seeds", "H80 m", "H95 m", "V80 m", "V95 m", "H95/H80", "V95/V80",
               "inside 80 % bound H/V", "mid-interval H80 forward/smoothed",
+              "leave-one-out H80 residual/true",
               "markers used (median)", "process s (median)", "target H80/V80", "met?"]
     rows = []
     for s in summaries:
@@ -520,6 +526,7 @@ def class_table(summaries: list[SpacingSummary]) -> str:
             spread(h_ratio, fmt_ratio), spread(v_ratio, fmt_ratio),
             inside,
             spread(s.mid_gain, fmt_ratio),
+            spread(s.loo_ratio, fmt_ratio),
             f"{statistics.median(s.used_markers):g}",
             spread(s.process_s, fmt_s),
             *target_verdict(s),

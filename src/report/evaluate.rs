@@ -97,6 +97,77 @@ pub struct Evaluation {
     pub within_80_bound: Option<BoundShare>,
     /// The same over all points.
     pub within_80_bound_all: Option<BoundShare>,
+    /// With `/nav/crossval` in the solution file and a survey: how the
+    /// leave-one-out residuals compare with the true errors of the solution
+    /// without each marker at its pass.
+    pub crossval: Option<CrossValCheck>,
+}
+
+/// The leave-one-out residuals against the truth: 80 % of the residual
+/// (survey minus the prediction without the marker: prediction error plus
+/// survey error) and of the prediction's true error (prediction minus
+/// `/truth/nav` at the pass time), horizontally and vertically.
+#[derive(Clone, Debug, Serialize)]
+pub struct CrossValCheck {
+    pub markers: usize,
+    pub residual_h80_m: f64,
+    pub true_error_h80_m: f64,
+    pub residual_v80_m: f64,
+    pub true_error_v80_m: f64,
+}
+
+/// Compares `/nav/crossval` of `solution` with the truth (see [`CrossValCheck`]).
+fn crossval_check(solution: &Path, truth: &Path, survey: &Survey) -> Result<Option<CrossValCheck>> {
+    let summary = read_summary(solution)?;
+    if !summary.message_count_by_topic.contains_key("/nav/crossval") {
+        return Ok(None);
+    }
+    let mut cv: Vec<MarkerResidual> = Vec::new();
+    for m in IndexedMessages::open(solution, &["/nav/crossval"], None, Order::Forward)? {
+        cv.push(m?.decode()?);
+    }
+    cv.sort_by_key(|r| r.pass_time_ns);
+    let mut tru = IndexedMessages::open(truth, &["/truth/nav"], None, Order::Forward)?;
+    let mut prev: Option<NavState> = None;
+    let (mut rh, mut th, mut rv, mut tv) = (vec![], vec![], vec![], vec![]);
+    let mut i = 0;
+    while let Some(m) = tru.next_message()? {
+        let b: NavState = m.decode()?;
+        while i < cv.len() && cv[i].pass_time_ns <= b.timestamp_ns {
+            let r = &cv[i];
+            i += 1;
+            let (Some(a), Some(mk), Some(res)) =
+                (&prev, survey.get(&r.marker_id), &r.residual_enu_m)
+            else {
+                continue;
+            };
+            if r.pass_time_ns < a.timestamp_ns {
+                continue;
+            }
+            let (pos, _) = interpolate(a, &b, r.pass_time_ns);
+            let fix = Geodetic::from_deg(mk.latitude_deg, mk.longitude_deg, mk.height_m);
+            // prediction = survey − residual (ENU at the survey point).
+            let res = nalgebra::Vector3::new(res.x, res.y, res.z);
+            let fix_to_truth =
+                ecef_to_enu_matrix(&fix) * (geodetic_to_ecef(&pos) - geodetic_to_ecef(&fix));
+            let err = -res - fix_to_truth;
+            rh.push(res.x.hypot(res.y));
+            rv.push(res.z.abs());
+            th.push(err.x.hypot(err.y));
+            tv.push(err.z.abs());
+        }
+        prev = Some(b);
+    }
+    if rh.is_empty() {
+        return Ok(None);
+    }
+    Ok(Some(CrossValCheck {
+        markers: rh.len(),
+        residual_h80_m: Percentiles::of(&mut rh).p80,
+        true_error_h80_m: Percentiles::of(&mut th).p80,
+        residual_v80_m: Percentiles::of(&mut rv).p80,
+        true_error_v80_m: Percentiles::of(&mut tv).p80,
+    }))
 }
 
 /// One evaluated epoch.
@@ -310,6 +381,10 @@ pub fn evaluate(
             .collect(),
         within_80_bound,
         within_80_bound_all,
+        crossval: match survey {
+            Some(sv) => crossval_check(solution, truth, sv)?,
+            None => None,
+        },
     })
 }
 
@@ -396,6 +471,16 @@ impl Evaluation {
                 )
             }
             _ => s += "inside own 80 % bound: n/a (the solution reports no sigmas)\n",
+        }
+        if let Some(c) = &self.crossval {
+            s += &format!(
+                "leave-one-out ({} markers): residual H80 {:.3} m vs true error of the prediction H80 {:.3} m; V80 {:.3} vs {:.3} m\n",
+                c.markers,
+                c.residual_h80_m,
+                c.true_error_h80_m,
+                c.residual_v80_m,
+                c.true_error_v80_m
+            );
         }
         s
     }
