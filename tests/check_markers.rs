@@ -16,10 +16,7 @@ use serde_json::Value;
 fn run_dir() -> &'static Path {
     static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
     &DIR.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("sim");
-        ok(&[
-            "simulate",
+        common::simulate(&[
             "--length-km",
             "4",
             "--marker-spacing-m",
@@ -34,11 +31,7 @@ fn run_dir() -> &'static Path {
             "60",
             "--quiet-s",
             "660",
-            "--quiet",
-            "-o",
-            dir.to_str().unwrap(),
-        ]);
-        (tmp, dir)
+        ])
     })
     .1
 }

@@ -16,10 +16,7 @@ use pignav::msg::{MarkerResidual, NavState};
 fn base() -> &'static Path {
     static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
     &DIR.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("sim");
-        ok(&[
-            "simulate",
+        common::simulate(&[
             "--length-km",
             "1",
             "--imu-rate-hz",
@@ -36,11 +33,7 @@ fn base() -> &'static Path {
             "60",
             "--quiet-s",
             "660",
-            "--quiet",
-            "-o",
-            dir.to_str().unwrap(),
-        ]);
-        (tmp, dir)
+        ])
     })
     .1
 }

@@ -24,8 +24,8 @@ use crate::earth::attitude::dcm_from_euler;
 use crate::earth::{Geodetic, earth_rate_enu_rad_s};
 use crate::ins::{ImuIncrement, compensate};
 use crate::io::{IndexedMessages, Order, read_metadata, read_summary};
+use crate::markers::Survey;
 use crate::markers::check::{CheckConfig, CheckReport, PassObs, check_markers};
-use crate::markers::{MarkerKind, Survey};
 use crate::msg;
 use crate::odometer::{WINDOW_NS, WheelCombiner};
 
@@ -35,22 +35,7 @@ const DEPARTURE_MARGIN_NS: u64 = 10_000_000_000;
 /// Reads the run and the survey, verifies the markers.
 pub fn check_run(input: &Path, survey_path: &Path, cfg: &CheckConfig) -> Result<CheckReport> {
     let survey = Survey::read_path(survey_path)?;
-    let point = |kind: MarkerKind| -> Result<Geodetic> {
-        let m = survey.of_kind(kind).next().with_context(|| {
-            format!(
-                "survey {}: no `{}` point (the launch trap gives the origin and the initial heading)",
-                survey_path.display(),
-                kind.as_str()
-            )
-        })?;
-        Ok(Geodetic::from_deg(
-            m.latitude_deg,
-            m.longitude_deg,
-            m.height_m,
-        ))
-    };
-    let launch_start = point(MarkerKind::LaunchStart)?;
-    let launch_end = point(MarkerKind::LaunchEnd)?;
+    let (launch_start, launch_end) = survey.launch_points(survey_path)?;
     let (passes, aligned_at_ns) = read_passes(
         input,
         &launch_start,

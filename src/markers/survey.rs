@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::path::Path;
 
+use crate::earth::Geodetic;
 use anyhow::{Context, Result, bail};
 
 /// The header row, exactly as the contract writes it.
@@ -196,6 +197,30 @@ impl Survey {
 
     pub fn of_kind(&self, kind: MarkerKind) -> impl Iterator<Item = &SurveyMarker> {
         self.markers.iter().filter(move |m| m.kind == kind)
+    }
+
+    /// The launch-trap points (`launch_start`, `launch_end`): the origin and
+    /// the baseline of the initial heading. `survey_path` names the file in
+    /// the error when one is missing.
+    pub fn launch_points(&self, survey_path: &Path) -> Result<(Geodetic, Geodetic)> {
+        let point = |kind: MarkerKind| -> Result<Geodetic> {
+            let m = self.of_kind(kind).next().with_context(|| {
+                format!(
+                    "survey {}: no `{}` point (the launch trap gives the origin and the initial heading)",
+                    survey_path.display(),
+                    kind.as_str()
+                )
+            })?;
+            Ok(Geodetic::from_deg(
+                m.latitude_deg,
+                m.longitude_deg,
+                m.height_m,
+            ))
+        };
+        Ok((
+            point(MarkerKind::LaunchStart)?,
+            point(MarkerKind::LaunchEnd)?,
+        ))
     }
 }
 

@@ -1078,22 +1078,7 @@ pub fn process(
             .push(Event::warn(index.summary.message_start_time_ns, text));
     }
     let summary = &index.summary;
-    let point = |kind: MarkerKind| -> Result<Geodetic> {
-        let m = survey.of_kind(kind).next().with_context(|| {
-            format!(
-                "survey {}: no `{}` point; the basic alignment takes its heading from the launch-trap baseline",
-                survey_path.display(),
-                kind.as_str()
-            )
-        })?;
-        Ok(Geodetic::from_deg(
-            m.latitude_deg,
-            m.longitude_deg,
-            m.height_m,
-        ))
-    };
-    let launch_start = point(MarkerKind::LaunchStart)?;
-    let launch_end = point(MarkerKind::LaunchEnd)?;
+    let (launch_start, launch_end) = survey.launch_points(survey_path)?;
     for topic in ["/imu", "/odometer"] {
         if summary
             .message_count_by_topic

@@ -22,14 +22,23 @@ pub fn ok(args: &[&str]) -> Output {
     out
 }
 
+/// Simulates a run with `args` (after `simulate`) into a new temporary
+/// directory; returns the directory guard and the run directory.
+pub fn simulate(args: &[&str]) -> (tempfile::TempDir, PathBuf) {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sim");
+    let mut all = vec!["simulate"];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&["--quiet", "-o", dir.to_str().unwrap()]);
+    ok(&all);
+    (tmp, dir)
+}
+
 /// A short simulated run shared by the tests of one test binary.
 pub fn small_run() -> &'static Path {
     static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
     &DIR.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("sim");
-        ok(&[
-            "simulate",
+        simulate(&[
             "--length-km",
             "1",
             "--seed",
@@ -42,11 +51,7 @@ pub fn small_run() -> &'static Path {
             "60",
             "--quiet-s",
             "660",
-            "--quiet",
-            "-o",
-            dir.to_str().unwrap(),
-        ]);
-        (tmp, dir)
+        ])
     })
     .1
 }
