@@ -81,6 +81,11 @@ enum Command {
         /// Also write the forward and backward solutions (/nav/forward, /nav/backward).
         #[arg(long)]
         diagnostics: bool,
+        /// Exit 1 (after writing the output) when the run fails the quality thresholds:
+        /// separation beyond 3 sigma on over 2 % of the route, damaged or faulty input,
+        /// or over one marker in ten rejected.
+        #[arg(long)]
+        strict: bool,
         /// Write /nav/crossval (each marker checked against the solution without it,
         /// the leave-one-out residual) and print its summary by marker spacing.
         #[arg(long)]
@@ -258,6 +263,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             output,
             aiding,
             diagnostics,
+            strict,
             cross_validate,
             pass_time_sigma_s,
             rate_hz,
@@ -330,6 +336,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                         c.vertical_m.p50,
                         c.vertical_m.p80,
                         c.vertical_m.p95
+                    );
+                }
+            }
+            if strict {
+                let why = s.strict_failures();
+                if !why.is_empty() {
+                    anyhow::bail!(
+                        "{}: the run fails the --strict quality thresholds (the output is written): {}",
+                        s.output.display(),
+                        why.join("; ")
                     );
                 }
             }

@@ -910,3 +910,43 @@ fn odometer_counter_wrap_and_reset_are_re_based_and_reported() {
         - smoothed(clean_output()).last().unwrap().distance_m;
     assert!(d.abs() < 1.0, "distance off by {d} m");
 }
+
+// ------------------------------------------------------------ --strict (issue 11)
+
+#[test]
+fn strict_fails_a_damaged_run_after_writing_it_and_passes_a_clean_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Clean (the shipped fixture): exit 0. (This file's 1 km base run does not
+    // pass: its backward filter arrives at the launch trap 1 m behind, 4.5
+    // sigma, so 3.3 % of its route is beyond 3 sigma: see the issue 11 note.)
+    let fixture = |n: &str| {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("fixtures/demo")
+            .join(n)
+    };
+    let out = tmp.path().join("clean.mcap");
+    let (run_f, survey_f) = (fixture("run.mcap"), fixture("markers.csv"));
+    assert_ok(&pignav(&[
+        "process",
+        run_f.to_str().unwrap(),
+        "--markers",
+        survey_f.to_str().unwrap(),
+        "-q",
+        "--strict",
+        "-o",
+        out.to_str().unwrap(),
+    ]));
+    // A 20 s IMU gap after departure (input fault): the output is written,
+    // then exit 1 naming the output and the reason.
+    let f = tmp.path().join("gap.mcap");
+    let dep = departure_ns();
+    let gap = (dep + 30_000_000_000, dep + 50_000_000_000);
+    rewrite_imu(&run(), &f, |s| !(gap.0..gap.1).contains(&s.timestamp_ns));
+    let out = tmp.path().join("gap.nav.mcap");
+    let e = assert_fails(&process(&f, &out, &["--strict"]));
+    assert!(
+        e.contains("--strict") && e.contains("gap.nav.mcap") && e.contains("faulty input"),
+        "{e}"
+    );
+    assert!(!smoothed(&out).is_empty(), "the output is written");
+}

@@ -99,6 +99,9 @@ pub struct ProcessSummary {
     pub markers_used: usize,
     pub markers_rejected: usize,
     pub warnings: usize,
+    /// Warnings about the input itself: damage (truncation, corrupt chunks)
+    /// and faults (gaps, bad values, time faults) found while reading.
+    pub input_faults: usize,
     /// Leave-one-out residuals by marker spacing class.
     pub crossval: Vec<CrossValClass>,
     /// Forward/backward separation of the run.
@@ -1806,9 +1809,40 @@ fn write_output(
         markers_used: used_count,
         markers_rejected: rejected_count,
         warnings,
+        input_faults: input_events.iter().filter(|e| e.level >= 3).count(),
         crossval: crossval.classes,
         quality,
     })
+}
+
+impl ProcessSummary {
+    /// The reasons the run fails the `--strict` quality thresholds (empty:
+    /// it passes): the two filters' positions apart by more than 3 combined
+    /// sigmas on more than 2 % of the route; any damage or fault in the
+    /// input; more than one marker in ten rejected.
+    pub fn strict_failures(&self) -> Vec<String> {
+        let mut why = Vec::new();
+        if self.quality.share_beyond_3_sigma > 0.02 {
+            why.push(format!(
+                "forward/backward separation beyond 3 sigma on {:.1} % of the route (threshold 2 %)",
+                100.0 * self.quality.share_beyond_3_sigma
+            ));
+        }
+        if self.input_faults > 0 {
+            why.push(format!(
+                "{} warnings about damaged or faulty input (listed in /nav/events)",
+                self.input_faults
+            ));
+        }
+        let markers = self.markers_used + self.markers_rejected;
+        if markers > 0 && self.markers_rejected * 10 > markers {
+            why.push(format!(
+                "{} of {} markers rejected (threshold one in ten)",
+                self.markers_rejected, markers
+            ));
+        }
+        why
+    }
 }
 
 /// Backward minus forward at one epoch, raw and normalized by the combined
