@@ -214,34 +214,9 @@ pub fn read_passes(
     heading_rad: f64,
 ) -> Result<(Vec<PassObs>, u64)> {
     let summary = read_summary(input)?;
-    for topic in ["/imu", "/odometer"] {
-        if summary
-            .message_count_by_topic
-            .get(topic)
-            .copied()
-            .unwrap_or(0)
-            == 0
-        {
-            bail!("{}: topic {topic} has no messages", input.display());
-        }
-    }
+    crate::io::require_topics(input, &summary, &["/imu", "/odometer"])?;
     let run_meta = read_metadata(input, "pignav.run")?.unwrap_or_default();
-    let meters_per_tick: f64 = match run_meta.get("odometer.meters_per_tick") {
-        Some(s) => s
-            .parse()
-            .ok()
-            .filter(|v: &f64| v.is_finite() && *v > 0.0)
-            .with_context(|| {
-                format!(
-                    "{}: metadata pignav.run odometer.meters_per_tick = `{s}` is not a positive number",
-                    input.display()
-                )
-            })?,
-        None => bail!(
-            "{}: metadata pignav.run has no odometer.meters_per_tick",
-            input.display()
-        ),
-    };
+    let meters_per_tick = crate::io::meters_per_tick(input, &run_meta)?;
     // The wheels run on the pipe wall, about half the outer diameter from the axis.
     let wheel_radius_m =
         0.5 * crate::pipeline::curvature::outer_diameter_of(Some(&run_meta)).max(0.0);

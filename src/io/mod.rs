@@ -107,3 +107,48 @@ pub enum Record {
         data: Vec<u8>,
     },
 }
+
+/// Errors unless every one of `topics` has messages in `summary` (the file
+/// `input` is named in the error).
+pub fn require_topics(
+    input: &std::path::Path,
+    summary: &Summary,
+    topics: &[&str],
+) -> anyhow::Result<()> {
+    for topic in topics {
+        if summary
+            .message_count_by_topic
+            .get(*topic)
+            .copied()
+            .unwrap_or(0)
+            == 0
+        {
+            anyhow::bail!("{}: topic {topic} has no messages", input.display());
+        }
+    }
+    Ok(())
+}
+
+/// The odometer resolution of a run: `odometer.meters_per_tick` of its
+/// `pignav.run` metadata `run_meta` (contract §2), a positive number.
+pub fn meters_per_tick(
+    input: &std::path::Path,
+    run_meta: &BTreeMap<String, String>,
+) -> anyhow::Result<f64> {
+    match run_meta.get("odometer.meters_per_tick") {
+        Some(s) => s
+            .parse()
+            .ok()
+            .filter(|v: &f64| v.is_finite() && *v > 0.0)
+            .with_context(|| {
+                format!(
+                    "{}: metadata pignav.run odometer.meters_per_tick = `{s}` is not a positive number",
+                    input.display()
+                )
+            }),
+        None => anyhow::bail!(
+            "{}: metadata pignav.run has no odometer.meters_per_tick",
+            input.display()
+        ),
+    }
+}

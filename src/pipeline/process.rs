@@ -1082,26 +1082,9 @@ pub fn process(
     }
     let summary = &index.summary;
     let (launch_start, launch_end) = survey.launch_points(survey_path)?;
-    for topic in ["/imu", "/odometer"] {
-        if summary
-            .message_count_by_topic
-            .get(topic)
-            .copied()
-            .unwrap_or(0)
-            == 0
-        {
-            bail!("{}: topic {topic} has no messages", input.display());
-        }
-    }
+    crate::io::require_topics(input, summary, &["/imu", "/odometer"])?;
     let run_meta = crate::io::scan::metadata_of(input, summary, "pignav.run")?.unwrap_or_default();
-    let meters_per_tick: f64 = match run_meta.get("odometer.meters_per_tick") {
-        Some(s) => s
-            .parse()
-            .ok()
-            .filter(|v: &f64| v.is_finite() && *v > 0.0)
-            .with_context(|| format!("{}: metadata pignav.run odometer.meters_per_tick = `{s}` is not a positive number", input.display()))?,
-        None => bail!("{}: metadata pignav.run has no odometer.meters_per_tick", input.display()),
-    };
+    let meters_per_tick = crate::io::meters_per_tick(input, &run_meta)?;
     // The wheels run on the pipe wall: their distance from the axis is about
     // half the outer diameter (the wall's thickness is within the tolerance).
     let wheel_radius_m = match run_meta.get("pipe.outer_diameter_m") {
