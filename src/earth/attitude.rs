@@ -65,6 +65,11 @@ pub fn quat_from_euler(e: &Euler) -> UnitQuaternion<f64> {
     quat_from_dcm(&dcm_from_euler(e))
 }
 
+/// An angle difference wrapped to [−π, π), rad.
+pub fn wrap_pi(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -63,6 +63,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
 use super::survey::{MarkerKind, Survey};
+use crate::earth::attitude::wrap_pi;
 use crate::earth::{Geodetic, earth_rate_enu_rad_s, enu_from};
 
 /// χ²(3 dof) at a false-alarm probability of 10⁻³.
@@ -263,11 +264,6 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
     })
-}
-
-fn wrap_pi(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    (a + std::f64::consts::PI).rem_euclid(t) - std::f64::consts::PI
 }
 
 /// Unit vectors along, across (horizontal, left) and up-ish (completing the

@@ -20,7 +20,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::{Emitter, Graph, Sink, Source, Stage};
 use crate::align::{QUIET_WINDOW_S, QuietWindow, baseline_heading_rad, basic_attitude};
-use crate::earth::attitude::{euler_from_dcm, quat_from_dcm, quat_from_euler};
+use crate::earth::attitude::{euler_from_dcm, quat_from_dcm, quat_from_euler, wrap_pi};
 use crate::earth::{Geodetic, ecef_to_enu_matrix, enu_from, geodetic_at_enu};
 use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate};
 use crate::filter::model::{SensorClass, initial_variances};
@@ -1836,18 +1836,10 @@ fn separation(f: &NavPoint, b: &NavPoint, distance_m: f64) -> msg::Separation {
     let sp = f.pos_sigma_m.zip_map(&b.pos_sigma_m, f64::hypot);
     let ef = euler_from_dcm(&f.state.dcm());
     let eb = euler_from_dcm(&b.state.dcm());
-    let wrap = |x: f64| {
-        let y = x.rem_euclid(std::f64::consts::TAU);
-        if y > std::f64::consts::PI {
-            y - std::f64::consts::TAU
-        } else {
-            y
-        }
-    };
     let da = Vector3::new(
-        wrap(eb.heading_rad - ef.heading_rad),
+        wrap_pi(eb.heading_rad - ef.heading_rad),
         eb.pitch_rad - ef.pitch_rad,
-        wrap(eb.roll_rad - ef.roll_rad),
+        wrap_pi(eb.roll_rad - ef.roll_rad),
     );
     let sa = f.att_sigma_rad.zip_map(&b.att_sigma_rad, f64::hypot);
     let norm =
