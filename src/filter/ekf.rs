@@ -17,10 +17,7 @@ use super::model::{
     SensorClass, StateVec, VEL,
 };
 use super::ud::UdCovariance;
-use crate::earth::{
-    Geodetic, earth_rate_enu_rad_s, meridian_radius_m, normal_gravity_m_s2,
-    prime_vertical_radius_m, transport_rate_enu_rad_s,
-};
+use crate::earth::{Geodetic, meridian_radius_m, prime_vertical_radius_m};
 use crate::ins::{ImuIncrement, NavState, step_backward, step_forward};
 
 /// Velocity random walk while the IMU is silent (a gap), m/s/√s: the speed
@@ -268,18 +265,7 @@ impl Ekf {
     }
 
     fn linearization(&self, f_b_m_s2: &Vector3<f64>) -> Linearization {
-        let s = &self.state;
-        let c_bn = s.dcm();
-        Linearization {
-            c_bn,
-            f_n_m_s2: c_bn * f_b_m_s2,
-            w_ie_n_rad_s: earth_rate_enu_rad_s(s.pos.lat_rad),
-            w_en_n_rad_s: transport_rate_enu_rad_s(&s.pos, &s.vel_enu_m_s),
-            gravity_m_s2: normal_gravity_m_s2(s.pos.lat_rad, s.pos.height_m),
-            radius_m: (meridian_radius_m(s.pos.lat_rad) * prime_vertical_radius_m(s.pos.lat_rad))
-                .sqrt()
-                + s.pos.height_m,
-        }
+        Linearization::at(&self.state, f_b_m_s2)
     }
 
     /// Thornton time update over the accumulated interval.

@@ -22,6 +22,12 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
+use crate::earth::{
+    earth_rate_enu_rad_s, meridian_radius_m, normal_gravity_m_s2, prime_vertical_radius_m,
+    transport_rate_enu_rad_s,
+};
+use crate::ins::NavState;
+
 /// Number of error states.
 pub const N: usize = 24;
 /// Index of the first component of each block.
@@ -106,6 +112,23 @@ pub struct Linearization {
     /// Normal gravity magnitude, m/s², and the mean Earth radius √(M N) + h, m.
     pub gravity_m_s2: f64,
     pub radius_m: f64,
+}
+
+impl Linearization {
+    /// At the navigation state `s` with the body specific force `f_b_m_s2`.
+    pub fn at(s: &NavState, f_b_m_s2: &Vector3<f64>) -> Self {
+        let c_bn = s.dcm();
+        Self {
+            c_bn,
+            f_n_m_s2: c_bn * f_b_m_s2,
+            w_ie_n_rad_s: earth_rate_enu_rad_s(s.pos.lat_rad),
+            w_en_n_rad_s: transport_rate_enu_rad_s(&s.pos, &s.vel_enu_m_s),
+            gravity_m_s2: normal_gravity_m_s2(s.pos.lat_rad, s.pos.height_m),
+            radius_m: (meridian_radius_m(s.pos.lat_rad) * prime_vertical_radius_m(s.pos.lat_rad))
+                .sqrt()
+                + s.pos.height_m,
+        }
+    }
 }
 
 fn put(f: &mut StateMat, r: usize, c: usize, m: &Matrix3<f64>) {
@@ -243,9 +266,9 @@ mod tests {
     use crate::earth::attitude::{Euler, quat_from_euler};
     use crate::earth::{
         Geodetic, earth_rate_enu_rad_s, enu_from, geodetic_at_enu, gravity_enu_m_s2,
-        meridian_radius_m, normal_gravity_m_s2, prime_vertical_radius_m, transport_rate_enu_rad_s,
+        transport_rate_enu_rad_s,
     };
-    use crate::ins::{ImuIncrement, NavState, Strapdown};
+    use crate::ins::{ImuIncrement, Strapdown};
     use nalgebra::UnitQuaternion;
 
     /// Increments of a body moving on a circle at constant speed and height,
@@ -322,17 +345,7 @@ mod tests {
             let t_ns = k * 10_000_000;
             let s = truth.state;
             let inc = nominal_increment(t_ns, k, &c_true, &s.pos, &s.vel_enu_m_s);
-            let lin = Linearization {
-                c_bn: c_true,
-                f_n_m_s2: c_true * inc.dv_m_s / inc.dt_s,
-                w_ie_n_rad_s: earth_rate_enu_rad_s(s.pos.lat_rad),
-                w_en_n_rad_s: transport_rate_enu_rad_s(&s.pos, &s.vel_enu_m_s),
-                gravity_m_s2: normal_gravity_m_s2(s.pos.lat_rad, s.pos.height_m),
-                radius_m: (meridian_radius_m(s.pos.lat_rad)
-                    * prime_vertical_radius_m(s.pos.lat_rad))
-                .sqrt()
-                    + s.pos.height_m,
-            };
+            let lin = Linearization::at(&s, &(inc.dv_m_s / inc.dt_s));
             phi_total = transition(&dynamics(&lin, &class), inc.dt_s) * phi_total;
             truth.forward(&inc);
             est.forward(&ImuIncrement {
@@ -413,18 +426,7 @@ mod tests {
             let inc = &incs[k];
             let prev = k.checked_sub(1).map(|j| incs[j]);
             let s = truth;
-            let c = s.dcm();
-            let lin = Linearization {
-                c_bn: c,
-                f_n_m_s2: c * inc.dv_m_s / inc.dt_s,
-                w_ie_n_rad_s: earth_rate_enu_rad_s(s.pos.lat_rad),
-                w_en_n_rad_s: transport_rate_enu_rad_s(&s.pos, &s.vel_enu_m_s),
-                gravity_m_s2: normal_gravity_m_s2(s.pos.lat_rad, s.pos.height_m),
-                radius_m: (meridian_radius_m(s.pos.lat_rad)
-                    * prime_vertical_radius_m(s.pos.lat_rad))
-                .sqrt()
-                    + s.pos.height_m,
-            };
+            let lin = Linearization::at(&s, &(inc.dv_m_s / inc.dt_s));
             phi_total = transition(&-dynamics(&lin, &class), inc.dt_s) * phi_total;
             truth = step_backward(&truth, prev.as_ref(), inc);
             let perturb = |i: &ImuIncrement| ImuIncrement {
