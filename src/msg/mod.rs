@@ -8,8 +8,8 @@ pub mod pb {
 }
 
 pub use pb::{
-    CurvatureSample, ImuSample, MarkerPass, MarkerResidual, NavState, OdometerSample, Quaternion,
-    Separation, Vector3,
+    CurvatureSample, ImuSample, InnovationWindow, MarkerPass, MarkerResidual, NavState,
+    OdometerSample, Quaternion, Separation, Vector3,
 };
 
 /// Binary FileDescriptorSet of every `pignav.v1` file (imports included).
@@ -49,7 +49,8 @@ pignav_schema!(
     NavState,
     MarkerResidual,
     CurvatureSample,
-    Separation
+    Separation,
+    InnovationWindow
 );
 
 macro_rules! foxglove_schema {
