@@ -83,7 +83,7 @@ enum Command {
         diagnostics: bool,
         /// Exit 1 (after writing the output) when the run fails the quality thresholds:
         /// separation beyond 3 sigma on over 2 % of the route, damaged or faulty input,
-        /// or over one marker in ten rejected.
+        /// innovations inconsistent with the model, or over one marker in ten rejected.
         #[arg(long)]
         strict: bool,
         /// Write /nav/crossval (each marker checked against the solution without it,
@@ -96,6 +96,9 @@ enum Command {
         /// Rate of /nav/smoothed and /nav/pose, Hz.
         #[arg(long, default_value_t = 10.0)]
         rate_hz: f64,
+        /// Chainage window of the innovation statistics (/nav/innovations), m.
+        #[arg(long, default_value_t = pignav::pipeline::innovations::WINDOW_M)]
+        innovation_window_m: f64,
         /// Replace an existing output file.
         #[arg(long)]
         force: bool,
@@ -267,6 +270,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             cross_validate,
             pass_time_sigma_s,
             rate_hz,
+            innovation_window_m,
             force,
             quiet,
         } => {
@@ -276,6 +280,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 cross_validate,
                 pass_time_sigma_s,
                 rate_hz,
+                innovation_window_m,
                 force,
                 quiet,
                 ..Default::default()
@@ -315,6 +320,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                                 .join(", ")
                         )
                     }
+                );
+            }
+            if !quiet && !s.innovations.is_empty() {
+                eprintln!(
+                    "process: innovations (NIS / expected): {}",
+                    s.innovations
+                        .iter()
+                        .map(|c| {
+                            let mut t = format!("{} {:.2} {}", c.measurement, c.ratio, c.verdict);
+                            if let Some((p, a, b, r)) = c.flagged.first() {
+                                t += &format!(" (worst {p} {a:.0}-{b:.0} m: {r:.1})");
+                            }
+                            t
+                        })
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 );
             }
             if cross_validate && !quiet {

@@ -133,8 +133,12 @@ fn imu_times(path: &Path) -> Vec<u64> {
 
 /// Time of the first odometer motion (departure) in the base run.
 fn departure_ns() -> u64 {
+    departure_of(&run())
+}
+
+fn departure_of(run: &Path) -> u64 {
     let mut first: Option<Vec<i64>> = None;
-    for m in IndexedMessages::open(&run(), &["/odometer"], None, Order::Forward).unwrap() {
+    for m in IndexedMessages::open(run, &["/odometer"], None, Order::Forward).unwrap() {
         let s: pignav::msg::OdometerSample = m.unwrap().decode().unwrap();
         match &first {
             None => first = Some(s.ticks),
@@ -949,4 +953,102 @@ fn strict_fails_a_damaged_run_after_writing_it_and_passes_a_clean_one() {
         "{e}"
     );
     assert!(!smoothed(&out).is_empty(), "the output is written");
+}
+
+// ------------------------------------------------------------ innovations (issue 11)
+
+/// All wheels over-count by 20 % for 50 s (about 100 m): they agree with each
+/// other, so no wheel is excluded, but not with the inertial solution. The
+/// odometer innovations peak at that chainage in both passes, each filter is
+/// untouched before it meets the fault (forward: smaller chainage; backward:
+/// larger), and --strict fails the run for it. (After the fault a filter
+/// carries a 20 m error and rejects markers for a while, so its later
+/// windows may stand out too: that is the damage, honestly shown.) On the shipped fixture, whose clean
+/// processing flags no window (tests/smoother.rs). (This file's seed-9 base
+/// run is not clean in that sense: its backward filter disagrees with the
+/// odometer at 600-700 m and arrives at the launch trap 1 m behind.)
+#[test]
+fn an_odometer_fault_stands_out_in_the_innovations_at_its_chainage() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("odo.mcap");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/demo");
+    let src = fixture.join("run.mcap");
+    let dep = departure_of(&src);
+    let (ta, tb) = (dep + 150_000_000_000, dep + 200_000_000_000);
+    let (mut at_a, mut at_b): (Option<Vec<i64>>, Option<Vec<i64>>) = (None, None);
+    rewrite_odometer(&src, &f, |s| {
+        if s.timestamp_ns < ta {
+            return;
+        }
+        let a = at_a.get_or_insert_with(|| s.ticks.clone()).clone();
+        if s.timestamp_ns <= tb {
+            at_b = Some(s.ticks.clone());
+            for (t, a0) in s.ticks.iter_mut().zip(&a) {
+                *t += (*t - a0) / 5;
+            }
+        } else if let Some(b) = &at_b {
+            for ((t, a0), b0) in s.ticks.iter_mut().zip(&a).zip(b) {
+                *t += (b0 - a0) / 5;
+            }
+        }
+    });
+    let out = tmp.path().join("odo.nav.mcap");
+    let survey = fixture.join("markers.csv");
+    let e = assert_fails(&pignav(&[
+        "process",
+        f.to_str().unwrap(),
+        "--markers",
+        survey.to_str().unwrap(),
+        "-q",
+        "--strict",
+        "--innovation-window-m",
+        "100",
+        "-o",
+        out.to_str().unwrap(),
+    ]));
+    assert!(e.contains("odometer_velocity innovations"), "{e}");
+    // Chainage of the fault, from the output itself.
+    let s = smoothed(&out);
+    let at = |t: u64| {
+        s.iter()
+            .min_by_key(|n| n.timestamp_ns.abs_diff(t))
+            .unwrap()
+            .distance_m
+    };
+    let (da, db) = (at(ta), at(tb));
+    assert!(db - da > 50.0, "the fault spans {da}-{db} m");
+    let w: Vec<pignav::msg::InnovationWindow> =
+        IndexedMessages::open(&out, &["/nav/innovations"], None, Order::Forward)
+            .unwrap()
+            .map(|m| m.unwrap().decode().unwrap())
+            .collect();
+    let flagged: Vec<_> = w
+        .iter()
+        .filter(|w| {
+            w.measurement == "odometer_velocity" && pignav::pipeline::innovations::window_flagged(w)
+        })
+        .collect();
+    // One window of slack each side: the windows are 100 m bins and the
+    // chainage is the faulty odometer's.
+    for pass in ["forward", "backward"] {
+        let worst = flagged
+            .iter()
+            .filter(|w| w.pass == pass)
+            .max_by(|a, b| a.ratio.total_cmp(&b.ratio))
+            .unwrap_or_else(|| panic!("{pass}: nothing flagged"));
+        assert!(
+            worst.end_distance_m > da - 100.0 && worst.start_distance_m < db + 100.0,
+            "{pass} peak {worst:?} away from the fault at {da:.0}-{db:.0} m"
+        );
+    }
+    for w in &flagged {
+        let before = match w.pass.as_str() {
+            "forward" => w.end_distance_m <= da - 100.0,
+            _ => w.start_distance_m >= db + 100.0,
+        };
+        assert!(
+            !before,
+            "flagged {w:?} before the fault at {da:.0}-{db:.0} m"
+        );
+    }
 }

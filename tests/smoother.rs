@@ -313,3 +313,43 @@ fn separation_is_backward_minus_forward_and_small_on_a_clean_run() {
     let q: serde_json::Value = serde_json::from_str(&meta["quality"]).unwrap();
     assert!(q["share_beyond_3_sigma"].as_f64().unwrap() < 0.05, "{q}");
 }
+
+#[test]
+fn innovations_are_windowed_by_chainage_and_consistent_on_a_clean_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.mcap");
+    let survey = fixture("markers.csv");
+    process(&survey, &out, &["--innovation-window-m", "100"]);
+    let w: Vec<pignav::msg::InnovationWindow> =
+        IndexedMessages::open(&out, &["/nav/innovations"], None, Order::Forward)
+            .unwrap()
+            .map(|m| m.unwrap().decode().unwrap())
+            .collect();
+    for kind in ["odometer_velocity", "non_holonomic", "marker"] {
+        for pass in ["forward", "backward"] {
+            assert!(
+                w.iter().any(|w| w.measurement == kind && w.pass == pass),
+                "no {pass} {kind} window"
+            );
+        }
+    }
+    for m in &w {
+        // 100 m bins from chainage 0; the sums are what the expectation says.
+        assert!(m.start_distance_m >= 0.0 && m.start_distance_m % 100.0 == 0.0);
+        assert_eq!(m.end_distance_m - m.start_distance_m, 100.0);
+        assert_eq!(m.expected, f64::from(m.count));
+        assert!((m.ratio - m.nis_sum / m.expected).abs() < 1e-12);
+        // A clean run has no flagged window (beyond the 99.9 % point of
+        // chi-square and twice its expectation).
+        assert!(!pignav::pipeline::innovations::window_flagged(m), "{m:?}");
+    }
+    let meta = pignav::io::read_metadata(&out, "pignav.processing")
+        .unwrap()
+        .unwrap();
+    let c: serde_json::Value = serde_json::from_str(&meta["innovations"]).unwrap();
+    for v in c.as_array().unwrap() {
+        assert!(v["flagged"].as_array().unwrap().is_empty(), "{v}");
+        let verdict = v["verdict"].as_str().unwrap();
+        assert!(verdict == "consistent" || verdict == "conservative", "{v}");
+    }
+}

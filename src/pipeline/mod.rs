@@ -12,6 +12,7 @@ mod graph;
 pub use graph::{DownstreamGone, Emitter, Graph, Packet, Port, Sink, Source, Stage, StageStats};
 
 pub mod curvature;
+pub mod innovations;
 pub mod mcap_stages;
 pub mod process;
 pub mod validate;

@@ -18,11 +18,12 @@ use anyhow::{Context, Result, bail};
 use foxglove::messages::{GeoJson, LocationFix, Log, Pose, PoseInFrame, Timestamp};
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
+use super::innovations::{InnovationLog, Measurement};
 use super::{Emitter, Graph, Sink, Source, Stage};
 use crate::align::{QUIET_WINDOW_S, QuietWindow, baseline_heading_rad, basic_attitude};
 use crate::earth::attitude::{euler_from_dcm, quat_from_dcm, quat_from_euler, wrap_pi};
 use crate::earth::{Geodetic, ecef_to_enu_matrix, enu_from, geodetic_at_enu};
-use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate};
+use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate, Innovation};
 use crate::filter::model::{SensorClass, initial_variances};
 use crate::ins::{ImuIncrement, NavState};
 use crate::io::spill::{Spill, SpillReader, SpillWriter};
@@ -70,6 +71,8 @@ pub struct ProcessOptions {
     pub cross_validate: bool,
     /// 1σ uncertainty of a recorded marker pass time, s.
     pub pass_time_sigma_s: f64,
+    /// Chainage window of the innovation statistics, m.
+    pub innovation_window_m: f64,
     pub force: bool,
     pub quiet: bool,
 }
@@ -83,6 +86,7 @@ impl Default for ProcessOptions {
             diagnostics: false,
             cross_validate: false,
             pass_time_sigma_s: 0.05,
+            innovation_window_m: super::innovations::WINDOW_M,
             force: false,
             quiet: false,
         }
@@ -106,6 +110,8 @@ pub struct ProcessSummary {
     pub crossval: Vec<CrossValClass>,
     /// Forward/backward separation of the run.
     pub quality: SeparationQuality,
+    /// Innovation consistency per measurement type (/nav/innovations).
+    pub innovations: Vec<super::innovations::Consistency>,
 }
 
 /// Leave-one-out residuals of the markers in one spacing class (the spacing
@@ -485,6 +491,8 @@ struct Runner {
     /// marker id and pass time, for the leave-one-out gate.
     forward_priors: BTreeMap<(String, u64), (Geodetic, Matrix3<f64>)>,
     events: Vec<Event>,
+    /// NIS of the applied updates, by type and chainage window (/nav/innovations).
+    innovations: InnovationLog,
 }
 
 /// Odometer noise grows with the turn rate: in bends the wheels roll paths
@@ -525,6 +533,7 @@ impl Runner {
             outcomes: vec![],
             forward_priors: BTreeMap::new(),
             events: vec![],
+            innovations: InnovationLog::default(),
         }
     }
 
@@ -648,15 +657,32 @@ impl Runner {
             return Ok(());
         }
         let turn = std::mem::take(&mut self.turn_rad);
+        let (t, d) = (self.ekf.state.t_ns, self.ekf.distance_m);
+        // Per-component NIS ν²/S (E = 1 each for a consistent filter).
+        let nis = |inn: &Innovation<3>, i: usize| inn.y[i].powi(2) / inn.s_diag[i];
         if step.still {
-            self.ekf.update_zero_velocity()?;
+            let inn = self.ekf.update_zero_velocity()?;
+            let sum = (0..3).map(|i| nis(&inn, i)).sum();
+            self.innovations
+                .add(Measurement::ZeroVelocity, t, d, sum, 3);
         } else {
             let sigma = step.sigma_m.hypot(odometer_bend_sigma(
                 step.ds_m,
                 turn,
                 ODO_WINDOW_NS as f64 * 1e-9,
             ));
-            self.ekf.update_odometer(step.ds_m, sigma)?;
+            if let Some(inn) = self.ekf.update_odometer(step.ds_m, sigma)? {
+                let d = self.ekf.distance_m;
+                self.innovations
+                    .add(Measurement::OdometerVelocity, t, d, nis(&inn, 0), 1);
+                self.innovations.add(
+                    Measurement::NonHolonomic,
+                    t,
+                    d,
+                    nis(&inn, 1) + nis(&inn, 2),
+                    2,
+                );
+            }
         }
         Ok(())
     }
@@ -699,6 +725,15 @@ impl Runner {
             None => self.ekf.marker_gate(),
         };
         let inn = self.ekf.update_position(&fix, &r, gate)?;
+        if inn.accepted {
+            self.innovations.add(
+                Measurement::Marker,
+                self.ekf.state.t_ns,
+                self.ekf.distance_m,
+                inn.nis,
+                3,
+            );
+        }
         self.outcomes.push(MarkerOutcome {
             id: id.to_string(),
             t_ns,
@@ -747,6 +782,7 @@ struct ForwardStage {
     pass_time_sigma_s: f64,
     meters_per_tick: f64,
     wheel_radius_m: f64,
+    innovation_window_m: f64,
     period_ns: u64,
     next_ns: u64,
 }
@@ -791,6 +827,7 @@ impl ForwardStage {
             self.meters_per_tick,
             self.wheel_radius_m,
         ));
+        runner.innovations = InnovationLog::new(self.innovation_window_m);
         outs.push(PassOut::Aligned(d.report));
         for s in d.pending {
             runner.imu(s)?;
@@ -1055,6 +1092,12 @@ pub fn process(
     if !(opts.rate_hz > 0.0 && opts.rate_hz <= 1000.0) {
         bail!("--rate-hz {} is outside (0, 1000]", opts.rate_hz);
     }
+    if !(opts.innovation_window_m.is_finite() && opts.innovation_window_m >= 1.0) {
+        bail!(
+            "--innovation-window-m {} must be a finite number >= 1",
+            opts.innovation_window_m
+        );
+    }
     let output = output
         .map(Path::to_path_buf)
         .unwrap_or_else(|| default_output(input));
@@ -1127,6 +1170,7 @@ pub fn process(
         pass_time_sigma_s: opts.pass_time_sigma_s,
         meters_per_tick,
         wheel_radius_m,
+        innovation_window_m: opts.innovation_window_m,
         period_ns,
         next_ns: 0,
     };
@@ -1170,6 +1214,7 @@ pub fn process(
             meters_per_tick,
             wheel_radius_m,
         ));
+        runner.innovations = InnovationLog::new(opts.innovation_window_m);
         runner.forward_priors = fwd_done
             .outcomes
             .iter()
@@ -1733,6 +1778,23 @@ fn write_output(
         },
     )?;
 
+    // /nav/innovations: each pass's windows, in time order.
+    let (mut windows, fwd_totals) = fwd_done.innovations.clone().finish("forward");
+    let mut totals = vec![fwd_totals];
+    if let Some(b) = bwd_done {
+        let (w, t) = b.innovations.clone().finish("backward");
+        windows.extend(w);
+        totals.push(t);
+    }
+    windows.sort_by(|a, b| {
+        (a.timestamp_ns, &a.pass, &a.measurement).cmp(&(b.timestamp_ns, &b.pass, &b.measurement))
+    });
+    let ch_innov = writer.channel::<msg::InnovationWindow>("/nav/innovations")?;
+    for w in &windows {
+        writer.write(&ch_innov, w.timestamp_ns, w)?;
+    }
+    let innovations = super::innovations::consistency(&windows, &totals);
+
     // /nav/events.
     events.push(Event::info(
         alignment.window_end_ns,
@@ -1779,6 +1841,10 @@ fn write_output(
     let quality = sep_stats.finish();
     meta.insert("quality".to_string(), serde_json::to_string(&quality)?);
     meta.insert(
+        "innovations".to_string(),
+        serde_json::to_string(&innovations)?,
+    );
+    meta.insert(
         "crossval".to_string(),
         serde_json::to_string(&crossval.classes)?,
     );
@@ -1795,6 +1861,7 @@ fn write_output(
         input_faults: input_events.iter().filter(|e| e.level >= 3).count(),
         crossval: crossval.classes,
         quality,
+        innovations,
     })
 }
 
@@ -1802,7 +1869,9 @@ impl ProcessSummary {
     /// The reasons the run fails the `--strict` quality thresholds (empty:
     /// it passes): the two filters' positions apart by more than 3 combined
     /// sigmas on more than 2 % of the route; any damage or fault in the
-    /// input; more than one marker in ten rejected.
+    /// input; a measurement type whose innovations disagree with the model
+    /// (over the run or in a flagged window); more than one marker in ten
+    /// rejected.
     pub fn strict_failures(&self) -> Vec<String> {
         let mut why = Vec::new();
         if self.quality.share_beyond_3_sigma > 0.02 {
@@ -1816,6 +1885,17 @@ impl ProcessSummary {
                 "{} warnings about damaged or faulty input (listed in /nav/events)",
                 self.input_faults
             ));
+        }
+        for c in &self.innovations {
+            if c.verdict == "inconsistent" || !c.flagged.is_empty() {
+                why.push(format!(
+                    "{} innovations {} (NIS ratio {:.2}; {} flagged windows)",
+                    c.measurement,
+                    c.verdict,
+                    c.ratio,
+                    c.flagged.len()
+                ));
+            }
         }
         let markers = self.markers_used + self.markers_rejected;
         if markers > 0 && self.markers_rejected * 10 > markers {
