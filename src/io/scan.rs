@@ -705,14 +705,19 @@ pub fn recover(input: &Path, output: &Path, force: bool) -> anyhow::Result<Recov
 
 /// Like [`super::copy_all`], but over a damaged input: corrupt chunks are
 /// skipped and a truncated file is copied up to its end. Returns the damage.
+/// Stops with an error once `cancel` is set (the caller gave up on the output).
 pub fn copy_recovering(
     input: &Path,
     out: &mut super::McapWriter,
+    cancel: &std::sync::atomic::AtomicBool,
 ) -> anyhow::Result<(super::CopyStats, Vec<Damage>)> {
     let mut reader = RecoveringReader::open(input)?;
     let mut stats = super::CopyStats::default();
     let src = input.display().to_string();
     while let Some(rec) = reader.next_record()? {
+        if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+            anyhow::bail!("{src}: copy cancelled");
+        }
         stats.copy_record(out, rec, &src)?;
     }
     Ok((stats, reader.damage))

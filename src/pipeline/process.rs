@@ -13,6 +13,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use foxglove::messages::{GeoJson, LocationFix, Log, Pose, PoseInFrame, Timestamp};
@@ -1155,102 +1156,129 @@ pub fn process(
     let period_ns = (1e9 / opts.rate_hz).round() as u64;
     let (t_first, t_last) = (summary.message_start_time_ns, summary.message_end_time_ns);
 
-    // Pass 1: alignment and the forward filter.
-    let fwd_stage = ForwardStage {
-        phase: FwdPhase::Trap(TrapAligner {
-            window: QuietWindow::new(),
-            first_ticks: None,
-            recent: VecDeque::new(),
-            launch_start,
-            heading_rad: baseline_heading_rad(&launch_start, &launch_end),
-        }),
-        cfg: cfg.clone(),
-        aiding: opts.aiding,
-        markers: markers.clone(),
-        pass_time_sigma_s: opts.pass_time_sigma_s,
-        meters_per_tick,
-        wheel_radius_m,
-        innovation_window_m: opts.innovation_window_m,
-        period_ns,
-        next_ns: 0,
-    };
-    let span = (t_first, t_last);
-    let (fwd_spill, alignment, fwd_done) = run_pass::<_, FWD>(
-        input, &index, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts.quiet,
-    )?;
-    let alignment = alignment.context("navigation never started")?;
-    let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
-    let t_start = alignment_start(&fwd_spill)?;
+    // The copy of every input record into the output (decompression and
+    // recompression: a core's work) needs nothing from the filters, so it
+    // runs beside passes 1 and 2; the /nav/* topics follow it in pass 3.
+    // The writer's calls, and so the output bytes, are in the same order.
+    let cancel = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let copier = scope.spawn(|| -> Result<McapWriter> {
+            let mut w = McapWriter::create(&output)?;
+            crate::io::copy_recovering(input, &mut w, &cancel)?;
+            Ok(w)
+        });
+        let passes = || -> Result<_> {
+            // Pass 1: alignment and the forward filter.
+            let fwd_stage = ForwardStage {
+                phase: FwdPhase::Trap(TrapAligner {
+                    window: QuietWindow::new(),
+                    first_ticks: None,
+                    recent: VecDeque::new(),
+                    launch_start,
+                    heading_rad: baseline_heading_rad(&launch_start, &launch_end),
+                }),
+                cfg: cfg.clone(),
+                aiding: opts.aiding,
+                markers: markers.clone(),
+                pass_time_sigma_s: opts.pass_time_sigma_s,
+                meters_per_tick,
+                wheel_radius_m,
+                innovation_window_m: opts.innovation_window_m,
+                period_ns,
+                next_ns: 0,
+            };
+            let span = (t_first, t_last);
+            let (fwd_spill, alignment, fwd_done) = run_pass::<_, FWD>(
+                input, &index, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts.quiet,
+            )?;
+            let alignment = alignment.context("navigation never started")?;
+            let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
+            let t_start = alignment_start(&fwd_spill)?;
 
-    // Pass 2: the backward filter from the forward end state with "no prior
-    // information" on the navigation errors, merged with the forward solution.
-    let (merged, bwd_done) = if opts.aiding == Aiding::None {
-        (None, None)
-    } else {
-        let class = &cfg.class;
-        let pb = initial_variances(
-            class,
-            Vector3::new(10.0, 10.0, 10.0),
-            0.1,
-            Vector3::new(
-                0.1f64.to_radians(),
-                0.1f64.to_radians(),
-                1.0f64.to_radians(),
-            ),
-        );
-        let f = &fwd_done.ekf;
-        let mut ekf = Ekf::new(f.state, &pb, Direction::Backward, cfg.clone())
-            .context("backward initial covariance is not positive definite")?;
-        ekf.gyro_bias_rad_s = f.gyro_bias_rad_s + f.gyro_gm_rad_s;
-        ekf.accel_bias_m_s2 = f.accel_bias_m_s2 + f.accel_gm_m_s2;
-        ekf.odo_scale = f.odo_scale;
-        ekf.odo_mis_rad = f.odo_mis_rad;
-        ekf.distance_m = fwd_done.ekf.distance_m;
-        let mut runner = Box::new(Runner::new(
-            ekf,
-            opts.aiding,
-            markers.clone(),
-            opts.pass_time_sigma_s,
-            meters_per_tick,
-            wheel_radius_m,
-        ));
-        runner.innovations = InnovationLog::new(opts.innovation_window_m);
-        runner.forward_priors = fwd_done
-            .outcomes
-            .iter()
-            .map(|o| ((o.id.clone(), o.t_ns), (o.prior_pos, o.prior_cov_m2)))
-            .collect();
-        let mut forward = fwd_spill.reader(true)?;
-        let next_fwd = forward.next_record()?.map(Box::new);
-        let stage = BackwardStage {
-            runner: Some(runner),
-            forward,
-            next_fwd,
+            // Pass 2: the backward filter from the forward end state with "no prior
+            // information" on the navigation errors, merged with the forward solution.
+            let (merged, bwd_done) = if opts.aiding == Aiding::None {
+                (None, None)
+            } else {
+                let class = &cfg.class;
+                let pb = initial_variances(
+                    class,
+                    Vector3::new(10.0, 10.0, 10.0),
+                    0.1,
+                    Vector3::new(
+                        0.1f64.to_radians(),
+                        0.1f64.to_radians(),
+                        1.0f64.to_radians(),
+                    ),
+                );
+                let f = &fwd_done.ekf;
+                let mut ekf = Ekf::new(f.state, &pb, Direction::Backward, cfg.clone())
+                    .context("backward initial covariance is not positive definite")?;
+                ekf.gyro_bias_rad_s = f.gyro_bias_rad_s + f.gyro_gm_rad_s;
+                ekf.accel_bias_m_s2 = f.accel_bias_m_s2 + f.accel_gm_m_s2;
+                ekf.odo_scale = f.odo_scale;
+                ekf.odo_mis_rad = f.odo_mis_rad;
+                ekf.distance_m = fwd_done.ekf.distance_m;
+                let mut runner = Box::new(Runner::new(
+                    ekf,
+                    opts.aiding,
+                    markers.clone(),
+                    opts.pass_time_sigma_s,
+                    meters_per_tick,
+                    wheel_radius_m,
+                ));
+                runner.innovations = InnovationLog::new(opts.innovation_window_m);
+                runner.forward_priors = fwd_done
+                    .outcomes
+                    .iter()
+                    .map(|o| ((o.id.clone(), o.t_ns), (o.prior_pos, o.prior_cov_m2)))
+                    .collect();
+                let mut forward = fwd_spill.reader(true)?;
+                let next_fwd = forward.next_record()?.map(Box::new);
+                let stage = BackwardStage {
+                    runner: Some(runner),
+                    forward,
+                    next_fwd,
+                };
+                let end_ns = f.state.t_ns;
+                let range = Some((t_start, end_ns + 1));
+                let (m, _, done) = run_pass::<_, MERGED>(
+                    input, &index, stage, "backward", &out_dir, "merged", range, true, span, opts.quiet,
+                )?;
+                (Some(m), done)
+            };
+
+            Ok((fwd_spill, alignment, fwd_done, merged, bwd_done))
         };
-        let end_ns = f.state.t_ns;
-        let range = Some((t_start, end_ns + 1));
-        let (m, _, done) = run_pass::<_, MERGED>(
-            input, &index, stage, "backward", &out_dir, "merged", range, true, span, opts.quiet,
-        )?;
-        (Some(m), done)
-    };
+        let navigated = passes();
+        if navigated.is_err() {
+            // Stop the copy: its writer is dropped and removes its temp file.
+            cancel.store(true, Ordering::Relaxed);
+        }
+        let copied = copier
+            .join()
+            .map_err(|_| anyhow::anyhow!("the copy of {} panicked", input.display()))?;
+        let (fwd_spill, alignment, fwd_done, merged, bwd_done) = navigated?;
+        let writer = copied?;
 
-    // Pass 3: the output file.
-    write_output(
-        input,
-        summary,
-        &index.events,
-        &output,
-        opts,
-        &survey,
-        &alignment,
-        &fwd_spill,
-        merged.as_ref(),
-        &fwd_done,
-        bwd_done.as_deref(),
-        launch_start,
-        t_last,
-    )
+        // Pass 3: the output file.
+        write_output(
+            writer,
+            input,
+            summary,
+            &index.events,
+            &output,
+            opts,
+            &survey,
+            &alignment,
+            &fwd_spill,
+            merged.as_ref(),
+            &fwd_done,
+            bwd_done.as_deref(),
+            launch_start,
+            t_last,
+        )
+    })
 }
 
 /// Reads the input's index: its own summary when intact, else one built by a
@@ -1415,6 +1443,7 @@ fn alignment_start(spill: &Spill<FWD>) -> Result<u64> {
 
 #[allow(clippy::too_many_arguments)]
 fn write_output(
+    mut writer: McapWriter,
     input: &Path,
     summary: &Summary,
     input_events: &[Event],
@@ -1429,8 +1458,6 @@ fn write_output(
     launch_start: Geodetic,
     t_end_ns: u64,
 ) -> Result<ProcessSummary> {
-    let mut writer = McapWriter::create(output)?;
-    crate::io::copy_recovering(input, &mut writer)?;
     let ch_smoothed = writer.channel::<msg::NavState>("/nav/smoothed")?;
     let ch_fix = writer.channel::<LocationFix>("/nav/fix")?;
     let ch_pose = writer.channel::<PoseInFrame>("/nav/pose")?;
