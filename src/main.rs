@@ -96,6 +96,10 @@ enum Command {
         /// Rate of /nav/smoothed and /nav/pose, Hz.
         #[arg(long, default_value_t = 10.0)]
         rate_hz: f64,
+        /// Only read and decode the navigation topics once, print the time and exit
+        /// (the physical floor of `process`, for tools/bench_process.sh).
+        #[arg(long, hide = true)]
+        decode_only: bool,
         /// Chainage window of the innovation statistics (/nav/innovations), m.
         #[arg(long, default_value_t = pignav::pipeline::innovations::WINDOW_M)]
         innovation_window_m: f64,
@@ -271,9 +275,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             pass_time_sigma_s,
             rate_hz,
             innovation_window_m,
+            decode_only,
             force,
             quiet,
         } => {
+            if decode_only {
+                let (n, scan_s, read_s) = pignav::pipeline::process::decode_only(&run, quiet)?;
+                println!(
+                    "decode-only: {} inputs decoded in {read_s:.3} s (index scan {scan_s:.3} s) from {}",
+                    n,
+                    run.display()
+                );
+                return Ok(());
+            }
             let opts = pignav::pipeline::process::ProcessOptions {
                 aiding,
                 diagnostics,

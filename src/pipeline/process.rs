@@ -1281,6 +1281,34 @@ pub fn process(
     })
 }
 
+/// The physical floor of `process` (issue 7 item 4): one forward read of the
+/// navigation topics with the same reader, decoding and checks as pass 1, and
+/// nothing else. Returns the inputs decoded and the seconds of the index scan
+/// and of the read.
+pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
+    let t0 = std::time::Instant::now();
+    let index = read_input_index(input, quiet)?;
+    let scan_s = t0.elapsed().as_secs_f64();
+    let t1 = std::time::Instant::now();
+    let mut src = InputSource {
+        messages: IndexedMessages::open_with_summary(
+            input,
+            &index.summary,
+            &["/imu", "/odometer", "/marker_pass"],
+            None,
+            Order::Forward,
+        )?,
+        check: NavCheck::new(index.check, false),
+    };
+    let mut n = 0u64;
+    while let Some(m) = src.messages.next_message()? {
+        if src.check.check(&m).is_some() {
+            n += 1;
+        }
+    }
+    Ok((n, scan_s, t1.elapsed().as_secs_f64()))
+}
+
 /// Reads the input's index: its own summary when intact, else one built by a
 /// linear scan of the intact chunks (a truncated file, a corrupt chunk). Each
 /// damage becomes a warning event (and a line on stderr) naming the file,
