@@ -76,6 +76,10 @@ pub struct ProcessOptions {
     pub innovation_window_m: f64,
     pub force: bool,
     pub quiet: bool,
+    /// Inputs per batch and batches per channel of the stage graphs: tuning
+    /// only, the output does not depend on them (tests/process.rs).
+    pub batch: usize,
+    pub channel_capacity: usize,
 }
 
 impl Default for ProcessOptions {
@@ -90,6 +94,8 @@ impl Default for ProcessOptions {
             innovation_window_m: super::innovations::WINDOW_M,
             force: false,
             quiet: false,
+            batch: BATCH,
+            channel_capacity: CHANNEL_CAPACITY,
         }
     }
 }
@@ -158,6 +164,8 @@ enum Input {
 }
 
 const BATCH: usize = 1024;
+/// Default capacity (batches) of the stage graph's channels.
+const CHANNEL_CAPACITY: usize = 16;
 
 /// Reads `/imu`, `/odometer` and `/marker_pass` in log-time order (or reverse),
 /// decodes and checks them (`validate`: faulty samples are excluded here; the
@@ -165,14 +173,15 @@ const BATCH: usize = 1024;
 struct InputSource {
     messages: IndexedMessages,
     check: NavCheck,
+    batch: usize,
 }
 
 impl Source for InputSource {
     type Out = Vec<Input>;
     fn produce(&mut self, out: &mut Emitter<Vec<Input>>) -> Result<bool> {
-        let mut batch = Vec::with_capacity(BATCH);
+        let mut batch = Vec::with_capacity(self.batch);
         let mut more = true;
-        while batch.len() < BATCH {
+        while batch.len() < self.batch {
             let Some(m) = self.messages.next_message()? else {
                 more = false;
                 break;
@@ -1189,7 +1198,7 @@ pub fn process(
             };
             let span = (t_first, t_last);
             let (fwd_spill, alignment, fwd_done) = run_pass::<_, FWD>(
-                input, &index, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts.quiet,
+                input, &index, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts,
             )?;
             let alignment = alignment.context("navigation never started")?;
             let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
@@ -1243,7 +1252,7 @@ pub fn process(
                 let end_ns = f.state.t_ns;
                 let range = Some((t_start, end_ns + 1));
                 let (m, _, done) = run_pass::<_, MERGED>(
-                    input, &index, stage, "backward", &out_dir, "merged", range, true, span, opts.quiet,
+                    input, &index, stage, "backward", &out_dir, "merged", range, true, span, opts,
                 )?;
                 (Some(m), done)
             };
@@ -1299,6 +1308,7 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
             Order::Forward,
         )?,
         check: NavCheck::new(index.check, false),
+        batch: BATCH,
     };
     let mut n = 0u64;
     while let Some(m) = src.messages.next_message()? {
@@ -1421,7 +1431,7 @@ fn run_pass<S, const W: usize>(
     range: Option<(u64, u64)>,
     reverse: bool,
     (t_first, t_last): (u64, u64),
-    quiet: bool,
+    opts: &ProcessOptions,
 ) -> Result<(Spill<W>, Option<AlignmentReport>, Option<Box<Runner>>)>
 where
     S: Stage<In = Vec<Input>, Out = Vec<PassOut>>,
@@ -1431,7 +1441,7 @@ where
     } else {
         Order::Forward
     };
-    let mut g = Graph::new(16);
+    let mut g = Graph::new(opts.channel_capacity.max(1));
     let src = InputSource {
         messages: IndexedMessages::open_with_summary(
             input,
@@ -1441,6 +1451,7 @@ where
             order,
         )?,
         check: NavCheck::new(index.check, reverse),
+        batch: opts.batch.max(1),
     };
     let port = g.source("read", src);
     let port = g.stage(label, port, stage);
@@ -1453,7 +1464,7 @@ where
         spill: SpillWriter::create(out_dir, tag)?,
         alignment: None,
         done: None,
-        progress: Progress::new(label, (t_last - t_first) / 1_000_000_000, "s", quiet),
+        progress: Progress::new(label, (t_last - t_first) / 1_000_000_000, "s", opts.quiet),
         t0_ns,
         t1_ns,
     };
