@@ -44,7 +44,9 @@ fn rechunk(dst: &Path, chunk_size: u64, compression: Compression) {
 }
 
 /// (topic, log time, payload) of every /nav/* message, in file order per topic.
-fn nav_messages(out: &Path) -> Vec<(String, u64, Vec<u8>)> {
+type NavMessages = Vec<(String, u64, Vec<u8>)>;
+
+fn nav_messages(out: &Path) -> NavMessages {
     let mut all = vec![];
     for topic in NAV_TOPICS {
         for m in IndexedMessages::open(out, &[topic], None, Order::Forward).unwrap() {
@@ -72,9 +74,8 @@ fn run(
     nav_messages(out)
 }
 
-fn reference() -> &'static Vec<(String, u64, Vec<u8>)> {
-    static REF: std::sync::OnceLock<(tempfile::TempDir, Vec<(String, u64, Vec<u8>)>)> =
-        std::sync::OnceLock::new();
+fn reference() -> &'static NavMessages {
+    static REF: std::sync::OnceLock<(tempfile::TempDir, NavMessages)> = std::sync::OnceLock::new();
     &REF.get_or_init(|| {
         let tmp = tempfile::tempdir().unwrap();
         let out = tmp.path().join("ref.mcap");
