@@ -96,6 +96,10 @@ enum Command {
         /// Rate of /nav/smoothed and /nav/pose, Hz.
         #[arg(long, default_value_t = 10.0)]
         rate_hz: f64,
+        /// Print where the time went: per pass and stage, the seconds working and
+        /// blocked on a full channel (back-pressure), so the bounding stage shows.
+        #[arg(long)]
+        stats: bool,
         /// Only read and decode the navigation topics once, print the time and exit
         /// (the physical floor of `process`, for tools/bench_process.sh).
         #[arg(long, hide = true)]
@@ -276,6 +280,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             rate_hz,
             innovation_window_m,
             decode_only,
+            stats,
             force,
             quiet,
         } => {
@@ -335,6 +340,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                         )
                     }
                 );
+            }
+            if stats {
+                eprintln!(
+                    "process --stats: {:<9} {:<28} {:>9} {:>9} {:>10}",
+                    "pass", "stage", "batches", "busy s", "blocked s"
+                );
+                for t in &s.timing {
+                    eprintln!(
+                        "process --stats: {:<9} {:<28} {:>9} {:>9.2} {:>10.2}",
+                        t.pass, t.stage, t.items, t.busy_s, t.blocked_s
+                    );
+                }
             }
             if !quiet && !s.innovations.is_empty() {
                 eprintln!(

@@ -353,3 +353,48 @@ fn innovations_are_windowed_by_chainage_and_consistent_on_a_clean_run() {
         assert!(verdict == "consistent" || verdict == "conservative", "{v}");
     }
 }
+
+#[test]
+fn stats_name_every_pass_and_stage_with_its_time() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.mcap");
+    let (run, survey) = (fixture("run.mcap"), fixture("markers.csv"));
+    let o = ok(&[
+        "process",
+        run.to_str().unwrap(),
+        "--markers",
+        survey.to_str().unwrap(),
+        "-q",
+        "--stats",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    let rows: Vec<Vec<&str>> = err
+        .lines()
+        .filter_map(|l| l.strip_prefix("process --stats:"))
+        .map(|l| l.split_whitespace().collect())
+        .collect();
+    for (pass, stage) in [
+        ("forward", "read"),
+        ("forward", "forward"),
+        ("backward", "read"),
+        ("backward", "backward"),
+        ("copy", "copy"),
+        ("write", "/nav/*"),
+    ] {
+        let row = rows
+            .iter()
+            .find(|r| r[0] == pass && r[1] == stage)
+            .unwrap_or_else(|| panic!("no {pass} {stage} row in\n{err}"));
+        // Busy and blocked seconds: finite and non-negative.
+        let n = row.len();
+        for v in &row[n - 2..] {
+            let x: f64 = v.parse().unwrap();
+            assert!(x.is_finite() && x >= 0.0, "{row:?}");
+        }
+    }
+    // The filters' stages pass batches on.
+    let batches = |p: &str| rows.iter().find(|r| r[0] == p && r[1] == p).unwrap()[2];
+    assert!(batches("forward").parse::<u64>().unwrap() > 0);
+}

@@ -13,7 +13,9 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use foxglove::messages::{GeoJson, LocationFix, Log, Pose, PoseInFrame, Timestamp};
@@ -119,6 +121,20 @@ pub struct ProcessSummary {
     pub quality: SeparationQuality,
     /// Innovation consistency per measurement type (/nav/innovations).
     pub innovations: Vec<super::innovations::Consistency>,
+    /// Where the time went (`--stats`; never written to the output).
+    pub timing: Vec<StageTiming>,
+}
+
+/// One stage of one pass (`--stats`): wall-clock seconds working and blocked
+/// on a full output channel (back-pressure: the stage below is slower),
+/// and the batches it sent on.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct StageTiming {
+    pub pass: String,
+    pub stage: String,
+    pub items: u64,
+    pub busy_s: f64,
+    pub blocked_s: f64,
 }
 
 /// Leave-one-out residuals of the markers in one spacing class (the spacing
@@ -1170,10 +1186,24 @@ pub fn process(
     // runs beside passes 1 and 2; the /nav/* topics follow it in pass 3.
     // The writer's calls, and so the output bytes, are in the same order.
     let cancel = AtomicBool::new(false);
+    let timing = Mutex::new(Vec::new());
+    let timed = |pass: &str, stage: &str, t0: Instant| {
+        if let Ok(mut v) = timing.lock() {
+            v.push(StageTiming {
+                pass: pass.into(),
+                stage: stage.into(),
+                items: 0,
+                busy_s: t0.elapsed().as_secs_f64(),
+                blocked_s: 0.0,
+            });
+        }
+    };
     std::thread::scope(|scope| {
         let copier = scope.spawn(|| -> Result<McapWriter> {
+            let t0 = Instant::now();
             let mut w = McapWriter::create(&output)?;
             crate::io::copy_recovering(input, &mut w, &cancel)?;
+            timed("copy", "copy input records", t0);
             Ok(w)
         });
         let passes = || -> Result<_> {
@@ -1199,6 +1229,7 @@ pub fn process(
             let span = (t_first, t_last);
             let (fwd_spill, alignment, fwd_done) = run_pass::<_, FWD>(
                 input, &index, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts,
+                &timing,
             )?;
             let alignment = alignment.context("navigation never started")?;
             let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
@@ -1253,6 +1284,7 @@ pub fn process(
                 let range = Some((t_start, end_ns + 1));
                 let (m, _, done) = run_pass::<_, MERGED>(
                     input, &index, stage, "backward", &out_dir, "merged", range, true, span, opts,
+                    &timing,
                 )?;
                 (Some(m), done)
             };
@@ -1271,7 +1303,8 @@ pub fn process(
         let writer = copied?;
 
         // Pass 3: the output file.
-        write_output(
+        let t0 = Instant::now();
+        let mut done = write_output(
             writer,
             input,
             summary,
@@ -1286,7 +1319,10 @@ pub fn process(
             bwd_done.as_deref(),
             launch_start,
             t_last,
-        )
+        )?;
+        timed("write", "/nav/* topics and summary", t0);
+        done.timing = timing.lock().map(|v| v.clone()).unwrap_or_default();
+        Ok(done)
     })
 }
 
@@ -1295,10 +1331,10 @@ pub fn process(
 /// nothing else. Returns the inputs decoded and the seconds of the index scan
 /// and of the read.
 pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
-    let t0 = std::time::Instant::now();
+    let t0 = Instant::now();
     let index = read_input_index(input, quiet)?;
     let scan_s = t0.elapsed().as_secs_f64();
-    let t1 = std::time::Instant::now();
+    let t1 = Instant::now();
     let mut src = InputSource {
         messages: IndexedMessages::open_with_summary(
             input,
@@ -1432,6 +1468,7 @@ fn run_pass<S, const W: usize>(
     reverse: bool,
     (t_first, t_last): (u64, u64),
     opts: &ProcessOptions,
+    timing: &Mutex<Vec<StageTiming>>,
 ) -> Result<(Spill<W>, Option<AlignmentReport>, Option<Box<Runner>>)>
 where
     S: Stage<In = Vec<Input>, Out = Vec<PassOut>>,
@@ -1468,7 +1505,17 @@ where
         t0_ns,
         t1_ns,
     };
-    Ok(g.finish("spill", port, sink)?.0)
+    let (out, stats) = g.finish("spill", port, sink)?;
+    if let Ok(mut v) = timing.lock() {
+        v.extend(stats.into_iter().map(|s| StageTiming {
+            pass: label.to_string(),
+            stage: s.name,
+            items: s.items_out,
+            busy_s: s.busy.as_secs_f64(),
+            blocked_s: s.blocked_on_send.as_secs_f64(),
+        }));
+    }
+    Ok(out)
 }
 
 /// Time of the first forward record (the start of navigation).
@@ -1928,6 +1975,7 @@ fn write_output(
         crossval: crossval.classes,
         quality,
         innovations,
+        timing: vec![],
     })
 }
 
