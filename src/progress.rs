@@ -21,7 +21,7 @@ impl Progress {
             let b = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
             b.set_style(
                 ProgressStyle::with_template(&format!(
-                    "{{prefix:>10}} [{{bar:40}}] {{pos}}/{{len}} {unit} {{per_sec}} ETA {{eta}}"
+                    "{{prefix:>10}} [{{bar:40}}] {{pos}}/{{len}} {unit} {{msg}} ETA {{eta}}"
                 ))
                 .unwrap_or_else(|_| ProgressStyle::default_bar())
                 .progress_chars("=> "),
@@ -42,6 +42,21 @@ impl Progress {
         if let Some(b) = &self.bar {
             b.set_position(pos);
         }
+    }
+
+    /// For work over a run's time: `pos_s` seconds of run done, `km` of
+    /// route; the bar shows both and the speed as a multiple of real time.
+    pub fn set_run(&self, pos_s: u64, km: f64) {
+        if let Some(b) = &self.bar {
+            b.set_position(pos_s);
+            let x = pos_s as f64 / self.start.elapsed().as_secs_f64().max(1e-3);
+            b.set_message(format!("{km:.1} km, {x:.0}x real time"));
+        }
+    }
+
+    /// Seconds since the work started.
+    pub fn elapsed_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
     }
 
     /// Ends the bar and prints one summary line, e.g. "simulate: 5.0 km in 3.2 s".

@@ -322,6 +322,8 @@ impl TrapAligner {
 /// E/N/U position (m) and of heading/pitch/roll (rad), and a flag for
 /// whether the sigmas are known.
 const POINT: usize = 18;
+/// Where the chainage is in a point.
+const POINT_DISTANCE: usize = 10;
 
 #[derive(Clone, Copy, Debug)]
 struct NavPoint {
@@ -371,7 +373,7 @@ impl NavPoint {
                     r[9], r[6], r[7], r[8],
                 )),
             },
-            distance_m: r[10],
+            distance_m: r[POINT_DISTANCE],
             pos_sigma_m: Vector3::new(r[11], r[12], r[13]),
             att_sigma_rad: Vector3::new(r[14], r[15], r[16]),
         }
@@ -1023,6 +1025,9 @@ struct PassSink<const W: usize> {
     progress: Progress,
     t0_ns: u64,
     t1_ns: u64,
+    /// Chainage of the first record and route done since, km.
+    first_km: Option<f64>,
+    km: f64,
 }
 
 impl<const W: usize> Sink for PassSink<W> {
@@ -1047,19 +1052,28 @@ impl<const W: usize> Sink for PassSink<W> {
             };
             let arr: [f64; W] = rec.try_into().context("spill record of the wrong width")?;
             self.spill.push(&arr)?;
+            // Route done, from the chainage of the records (for merged
+            // records, the smoothed one's), in either direction.
+            let d_km = arr[1 + POINT_DISTANCE] * 1e-3;
+            self.km = (d_km - *self.first_km.get_or_insert(d_km)).abs();
             if self.spill.len().is_multiple_of(256) {
                 let t = arr[0].to_bits();
-                self.progress.set(t.abs_diff(self.t0_ns) / 1_000_000_000);
+                self.progress
+                    .set_run(t.abs_diff(self.t0_ns) / 1_000_000_000, self.km);
             }
         }
         Ok(())
     }
 
     fn finish(self) -> Result<Self::Output> {
+        let run_s = self.t1_ns.abs_diff(self.t0_ns) as f64 * 1e-9;
+        let speed = run_s / self.progress.elapsed_s().max(1e-3);
         self.progress.finish(&format!(
-            "{} epochs over {} s of run",
+            "{} epochs, {:.3} km, {:.0} s of run ({:.0}x real time)",
             self.spill.len(),
-            self.t1_ns.abs_diff(self.t0_ns) / 1_000_000_000
+            self.km,
+            run_s,
+            speed
         ));
         Ok((self.spill.finish()?, self.alignment, self.done))
     }
@@ -1501,9 +1515,16 @@ where
         spill: SpillWriter::create(out_dir, tag)?,
         alignment: None,
         done: None,
-        progress: Progress::new(label, (t_last - t_first) / 1_000_000_000, "s", opts.quiet),
+        progress: Progress::new(
+            label,
+            (t_last - t_first) / 1_000_000_000,
+            "s of run",
+            opts.quiet,
+        ),
         t0_ns,
         t1_ns,
+        first_km: None,
+        km: 0.0,
     };
     let (out, stats) = g.finish("spill", port, sink)?;
     if let Ok(mut v) = timing.lock() {
