@@ -54,6 +54,10 @@ enum Command {
         /// No sensor errors, slips, blunders or noise (tests of the navigation math).
         #[arg(long)]
         perfect: bool,
+        /// Multiply every drawn IMU error (bias, scale, misalignment, instability,
+        /// noise, warm-up) by this factor: 10 simulates an IMU ten times worse than its class.
+        #[arg(long, default_value_t = 1.0)]
+        imu_error_scale: f64,
         /// Replace existing files in DIR.
         #[arg(long)]
         force: bool,
@@ -238,6 +242,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             vibration_s,
             quiet_s,
             perfect,
+            imu_error_scale,
             force,
             quiet,
             dir,
@@ -253,6 +258,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 warmup_s,
                 vibration_s,
                 quiet_s,
+                imu_error_scale,
                 ..SimConfig::default()
             };
             pignav::cmd::simulate::simulate(&cfg, &dir, force, quiet)?;

@@ -136,6 +136,31 @@ impl TriadErrors {
         }
     }
 
+    /// Every error and its sigma times `k` (an IMU `k` times its class).
+    pub fn scaled(mut self, k: f64) -> Self {
+        let all = self
+            .bias
+            .iter_mut()
+            .chain(&mut self.scale)
+            .chain(&mut self.gm_initial);
+        for x in all
+            .chain(self.misalignment.iter_mut().flatten())
+            .chain(&mut self.warmup_amplitude)
+        {
+            *x *= k;
+        }
+        for s in [
+            &mut self.bias_sigma,
+            &mut self.scale_sigma,
+            &mut self.misalignment_sigma_rad,
+            &mut self.gm_sigma,
+            &mut self.white_density,
+        ] {
+            *s *= k;
+        }
+        self
+    }
+
     /// I + diag(scale) + misalignment.
     pub fn matrix(&self) -> Matrix3<f64> {
         let mut m = Matrix3::identity();

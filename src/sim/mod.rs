@@ -169,6 +169,9 @@ pub struct SimConfig {
     pub vibration_accel_rms_m_s2: f64,
     /// `tool.id` in the run metadata.
     pub tool_id: String,
+    /// Multiplies every drawn IMU error and its class sigma (1: the datasheet
+    /// class; 10: an IMU ten times worse, for the express diagnostics).
+    pub imu_error_scale: f64,
 }
 
 impl Default for SimConfig {
@@ -196,6 +199,7 @@ impl Default for SimConfig {
             vibration_angular_rms_deg_s: 0.2,
             vibration_accel_rms_m_s2: 0.3,
             tool_id: "SIM-1420".to_string(),
+            imu_error_scale: 1.0,
         }
     }
 }
@@ -246,6 +250,7 @@ impl SimConfig {
         range("vibration_s", self.vibration_s, 0.0, 86_400.0)?;
         range("quiet_s", self.quiet_s, 0.0, 86_400.0)?;
         range("hdd_depth_m", self.hdd_depth_m, 0.0, 200.0)?;
+        range("imu_error_scale", self.imu_error_scale, 0.0, 1000.0)?;
         range(
             "vibration_angular_rms_deg_s",
             self.vibration_angular_rms_deg_s,
@@ -513,8 +518,11 @@ impl Simulator {
         });
 
         // IMU errors.
-        let gyro_e = TriadErrors::draw(&errors::gyro_spec(), seed, Stream::GyroConst, perfect);
-        let accel_e = TriadErrors::draw(&errors::accel_spec(), seed, Stream::AccelConst, perfect);
+        let k = cfg.imu_error_scale;
+        let gyro_e =
+            TriadErrors::draw(&errors::gyro_spec(), seed, Stream::GyroConst, perfect).scaled(k);
+        let accel_e =
+            TriadErrors::draw(&errors::accel_spec(), seed, Stream::AccelConst, perfect).scaled(k);
         let gyro = TriadState::new(&gyro_e, seed, Stream::GyroNoise, perfect);
         let accel = TriadState::new(&accel_e, seed, Stream::AccelNoise, perfect);
 
