@@ -8,7 +8,7 @@ pub mod pb {
 }
 
 pub use pb::{
-    CurvatureSample, ImuSample, InnovationWindow, MarkerPass, MarkerResidual, NavState,
+    Alignment, CurvatureSample, ImuSample, InnovationWindow, MarkerPass, MarkerResidual, NavState,
     OdometerSample, Quaternion, Separation, Vector3,
 };
 
@@ -50,7 +50,8 @@ pignav_schema!(
     MarkerResidual,
     CurvatureSample,
     Separation,
-    InnovationWindow
+    InnovationWindow,
+    Alignment
 );
 
 macro_rules! foxglove_schema {
