@@ -1,7 +1,12 @@
 //! Initial alignment in the launch trap. This is the basic alignment of the
 //! strapdown issue: levelling from the mean specific force of a quiet window,
-//! heading from the launch-marker baseline. (Phase detection and
-//! gyrocompassing are a later issue.)
+//! heading from the launch-marker baseline; [`trap`] finds the quiet
+//! interval, [`fine`] gyrocompasses, fine-aligns and diagnoses the IMU on it
+//! (issue 4).
+
+pub mod fine;
+pub mod launch;
+pub mod trap;
 
 use nalgebra::Vector3;
 
