@@ -205,6 +205,18 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Launch-trap alignment and express IMU diagnostics: quiet interval, levelling,
+    /// gyrocompass, Kalman fine alignment, drift estimates against the datasheet class.
+    Align {
+        /// The raw run (contract §2 topics /imu, /odometer).
+        run: PathBuf,
+        /// The marker survey CSV (contract §3): launch_start (and launch_end for the heading check).
+        #[arg(long)]
+        markers: PathBuf,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Marker verification before navigation: odometer chords vs surveyed distances and directions; suspect markers.
     CheckMarkers {
         /// The raw run (contract §2 topics /imu, /odometer, /marker_pass).
@@ -464,6 +476,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     s.passes,
                     output.display()
                 );
+            }
+        }
+        Command::Align { run, markers, json } => {
+            let r = pignav::cmd::align::align_run(&run, &markers)?;
+            for w in r.alignment.warnings.iter().chain(&r.input_warnings) {
+                eprintln!("pignav: warning: {}: {w}", run.display());
+            }
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                print!("{}", pignav::cmd::align::table(&r));
             }
         }
         Command::CheckMarkers {

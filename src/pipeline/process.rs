@@ -19,8 +19,9 @@ use foxglove::messages::{GeoJson, LocationFix, Log, Pose, PoseInFrame, Timestamp
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::{Emitter, Graph, Sink, Source, Stage};
-use crate::align::{QUIET_WINDOW_S, QuietWindow, baseline_heading_rad, basic_attitude};
-use crate::earth::attitude::{euler_from_dcm, quat_from_dcm, quat_from_euler, wrap_pi};
+use crate::align::launch::{LaunchAlignment, LaunchPoint, align_launch};
+use crate::align::trap::TrapBins;
+use crate::earth::attitude::{Euler, euler_from_dcm, quat_from_dcm, quat_from_euler, wrap_pi};
 use crate::earth::{Geodetic, ecef_to_enu_matrix, enu_from, geodetic_at_enu};
 use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate};
 use crate::filter::model::{SensorClass, initial_variances};
@@ -119,7 +120,8 @@ pub struct CrossValClass {
     pub vertical_m: Percentiles,
 }
 
-/// The basic alignment's result.
+/// The launch-trap alignment's result (issue 4; `launch` has the phases,
+/// the gyrocompass and the express diagnostics).
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct AlignmentReport {
     pub window_start_ns: u64,
@@ -129,6 +131,7 @@ pub struct AlignmentReport {
     pub pitch_deg: f64,
     pub heading_deg: f64,
     pub heading_source: String,
+    pub launch: Option<Box<LaunchAlignment>>,
 }
 
 /// The default output path: `RUN.nav.mcap` beside `RUN.mcap`.
@@ -204,14 +207,15 @@ impl Source for InputSource {
 /// covers 3 mm in well under a second at any plausible acceleration).
 const DEPARTURE_MARGIN_NS: u64 = 10_000_000_000;
 
-/// Basic alignment in the launch trap: waits for the first odometer motion.
+/// Launch-trap alignment (`align::launch`): bins the samples at rest and
+/// waits for the first odometer motion.
 struct TrapAligner {
-    window: QuietWindow,
+    bins: Box<TrapBins>,
     first_ticks: Option<Vec<i64>>,
-    /// The samples of the last `DEPARTURE_MARGIN_NS`, not yet in `window`.
+    /// The samples of the last `DEPARTURE_MARGIN_NS`, not yet in `bins`.
     recent: VecDeque<ImuIncrement>,
     launch_start: Geodetic,
-    heading_rad: f64,
+    at: LaunchPoint,
 }
 
 struct Departure {
@@ -230,7 +234,7 @@ impl TrapAligner {
             .is_some_and(|f| f.t_ns + DEPARTURE_MARGIN_NS < t)
         {
             if let Some(f) = self.recent.pop_front() {
-                self.window.add(f.t_ns, &f.dv_m_s, f.dt_s);
+                self.bins.add(&f);
             }
         }
     }
@@ -245,18 +249,30 @@ impl TrapAligner {
             Some(f) if f.as_slice() == ticks => return Ok(None),
             Some(_) => {}
         }
-        // Level on the window ending DEPARTURE_MARGIN_NS before the first motion,
-        // while the tool surely stood still; start there with zero velocity.
+        // Align on the quiet interval ending DEPARTURE_MARGIN_NS before the first
+        // motion, while the tool surely stood still; start there with zero velocity.
         let t0 = t_move_ns.saturating_sub(DEPARTURE_MARGIN_NS);
         while self.recent.front().is_some_and(|s| s.t_ns <= t0) {
             if let Some(s) = self.recent.pop_front() {
-                self.window.add(s.t_ns, &s.dv_m_s, s.dt_s);
+                self.bins.add(&s);
             }
         }
-        let (mean_f, secs) = self.window.mean_until(t0).with_context(|| {
-            format!("no IMU samples in the {QUIET_WINDOW_S} s before departure at t={t_move_ns} ns: cannot level")
+        let bins = std::mem::take(&mut *self.bins).finish();
+        let class = crate::align::fine::ImuClass::datasheet();
+        let la = align_launch(
+            &bins,
+            &self.at,
+            &class,
+            &crate::align::trap::DetectConfig::for_class(&class),
+        )
+        .with_context(|| {
+            format!("no IMU samples before departure at t={t_move_ns} ns: cannot align")
         })?;
-        let e = basic_attitude(&mean_f, self.heading_rad, &self.launch_start);
+        let e = Euler {
+            heading_rad: la.heading_rad,
+            pitch_rad: la.pitch_rad,
+            roll_rad: la.roll_rad,
+        };
         let t_start = self
             .recent
             .front()
@@ -271,13 +287,14 @@ impl TrapAligner {
             },
             pending: self.recent.drain(..).collect(),
             report: AlignmentReport {
-                window_start_ns: t0.saturating_sub(QUIET_WINDOW_S * 1_000_000_000),
-                window_end_ns: t0,
-                window_s: secs,
+                window_start_ns: la.window_start_ns,
+                window_end_ns: la.window_end_ns,
+                window_s: la.window_s,
                 roll_deg: e.roll_rad.to_degrees(),
                 pitch_deg: e.pitch_rad.to_degrees(),
                 heading_deg: e.heading_rad.to_degrees(),
-                heading_source: "launch_start -> launch_end baseline".into(),
+                heading_source: la.heading_source.clone(),
+                launch: Some(Box::new(la)),
             },
         }))
     }
@@ -1115,11 +1132,11 @@ pub fn process(
     // Pass 1: alignment and the forward filter.
     let fwd_stage = ForwardStage {
         phase: FwdPhase::Trap(TrapAligner {
-            window: QuietWindow::new(),
+            bins: Box::default(),
             first_ticks: None,
             recent: VecDeque::new(),
             launch_start,
-            heading_rad: baseline_heading_rad(&launch_start, &launch_end),
+            at: LaunchPoint::of_survey(&survey, &launch_start, &launch_end),
         }),
         cfg: cfg.clone(),
         aiding: opts.aiding,
@@ -1135,6 +1152,9 @@ pub fn process(
         input, &index, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts.quiet,
     )?;
     let alignment = alignment.context("navigation never started")?;
+    for w in alignment.launch.iter().flat_map(|l| &l.warnings) {
+        eprintln!("pignav: warning: {}: {w}", input.display());
+    }
     let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
     let t_start = alignment_start(&fwd_spill)?;
 
@@ -1733,6 +1753,19 @@ fn write_output(
         },
     )?;
 
+    // /nav/alignment and its summary and warnings on /nav/events.
+    if let Some(la) = &alignment.launch {
+        let ch = writer.channel::<msg::Alignment>("/nav/alignment")?;
+        let m = crate::cmd::align::alignment_message(la);
+        writer.write(&ch, m.timestamp_ns, &m)?;
+        events.push(Event::info(
+            la.window_end_ns,
+            crate::cmd::align::summary_line(la),
+        ));
+        for w in &la.warnings {
+            events.push(Event::warn(la.window_end_ns, w.clone()));
+        }
+    }
     // /nav/events.
     events.push(Event::info(
         alignment.window_end_ns,
