@@ -136,7 +136,7 @@ pub fn fine_align(
     tilt_sigma_rad: f64,
     heading_sigma_rad: f64,
 ) -> FineAlignment {
-    type M9 = SMatrix<f64, 10, 10>;
+    type M10 = SMatrix<f64, 10, 10>;
     let w_ie = earth_rate_enu_rad_s(lat_rad);
     let g_n = gravity_enu_m_s2(lat_rad, height_m);
     let mut c = dcm_from_euler(start);
@@ -144,7 +144,7 @@ pub fn fine_align(
     let mut bias = Vector3::zeros();
     // Vertical accelerometer error estimate (ENU up), m/s².
     let mut accel_u = 0.0;
-    let mut p = M9::zeros();
+    let mut p = M10::zeros();
     let bias_var = class.gyro_bias_rad_s.powi(2) + class.gyro_instability_rad_s.powi(2);
     let (tv, hv) = (tilt_sigma_rad.powi(2), heading_sigma_rad.powi(2));
     // The vertical accelerometer error (bias and scale along g) drives δv_U.
@@ -174,13 +174,13 @@ pub fn fine_align(
         v += (f_n + g_n - Vector3::z() * accel_u) * dt;
         c = orthonormalize(&c_new);
         // Error-state transition F (x = δv, φ, ε).
-        let mut f = M9::zeros();
+        let mut f = M10::zeros();
         f.fixed_view_mut::<3, 3>(0, 3).copy_from(&skew(&f_n));
         f.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-skew(&w_ie)));
         f.fixed_view_mut::<3, 3>(3, 6).copy_from(&(-c));
         f[(2, 9)] = 1.0;
-        let phi = M9::identity() + f * dt + f * f * (0.5 * dt * dt);
-        let mut q = M9::zeros();
+        let phi = M10::identity() + f * dt + f * f * (0.5 * dt * dt);
+        let mut q = M10::zeros();
         let qa = class.accel_noise_m_s2_sqrt_hz.powi(2) * dt;
         let qg = class.arw_rad_sqrt_s.powi(2) * dt;
         for i in 0..3 {
@@ -198,7 +198,7 @@ pub fn fine_align(
         let x: SVector<f64, 10> = k * v;
         innov2 += v.dot(&(s_inv * v));
         n_upd += 1;
-        let ikh = M9::identity() - k * SMatrix::<f64, 3, 10>::identity();
+        let ikh = M10::identity() - k * SMatrix::<f64, 3, 10>::identity();
         p = ikh * p * ikh.transpose() + k * (Matrix3::identity() * r) * k.transpose();
         // Feedback: C_true = (I + [φ×]) C̃ with φ the error of C̃ (C̃ = (I − [φ×]) C).
         v -= x.fixed_rows::<3>(0);

@@ -12,8 +12,8 @@ use crate::ins::ImuIncrement;
 /// Statistics of the IMU samples of one whole second of time.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Bin {
-    /// The bin covers (sec − 1 s, sec] by sample end time... stored as its
-    /// first and last sample end times, ns.
+    /// End times of the first and last sample in the bin, ns (a bin holds the
+    /// samples whose end time falls in one whole second).
     pub first_ns: u64,
     pub last_ns: u64,
     /// Σ Δt, s; Σ Δθ, rad; Σ Δv, m/s.
