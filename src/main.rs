@@ -54,6 +54,10 @@ enum Command {
         /// No sensor errors, slips, blunders or noise (tests of the navigation math).
         #[arg(long)]
         perfect: bool,
+        /// Multiply every drawn IMU error (bias, scale, misalignment, instability,
+        /// noise, warm-up) by this factor: 10 simulates an IMU ten times worse than its class.
+        #[arg(long, default_value_t = 1.0)]
+        imu_error_scale: f64,
         /// Replace existing files in DIR.
         #[arg(long)]
         force: bool,
@@ -212,6 +216,18 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Launch-trap alignment and express IMU diagnostics: quiet interval, levelling,
+    /// gyrocompass, Kalman fine alignment, drift estimates against the datasheet class.
+    Align {
+        /// The raw run (contract §2 topics /imu, /odometer).
+        run: PathBuf,
+        /// The marker survey CSV (contract §3): launch_start (and launch_end for the heading check).
+        #[arg(long)]
+        markers: PathBuf,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Marker verification before navigation: odometer chords vs surveyed distances and directions; suspect markers.
     CheckMarkers {
         /// The raw run (contract §2 topics /imu, /odometer, /marker_pass).
@@ -249,6 +265,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             vibration_s,
             quiet_s,
             perfect,
+            imu_error_scale,
             force,
             quiet,
             dir,
@@ -264,6 +281,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 warmup_s,
                 vibration_s,
                 quiet_s,
+                imu_error_scale,
                 ..SimConfig::default()
             };
             pignav::cmd::simulate::simulate(&cfg, &dir, force, quiet)?;
@@ -510,6 +528,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     s.passes,
                     output.display()
                 );
+            }
+        }
+        Command::Align { run, markers, json } => {
+            let r = pignav::cmd::align::align_run(&run, &markers)?;
+            for w in r.alignment.warnings.iter().chain(&r.input_warnings) {
+                eprintln!("pignav: warning: {}: {w}", run.display());
+            }
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                print!("{}", pignav::cmd::align::table(&r));
             }
         }
         Command::CheckMarkers {
