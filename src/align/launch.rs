@@ -8,9 +8,11 @@ use super::trap::{Bin, DetectConfig, Phases, detect};
 use crate::earth::{Geodetic, enu_from};
 use crate::markers::{MarkerKind, Survey};
 
-/// The alignment ends this long before the first odometer tick change (the
-/// wheel rolls up to one tick before it counts; 10 s earlier the tool surely
-/// stood still; `process` starts navigating there).
+/// The alignment ends, and `process` starts navigating, this long before the
+/// first odometer tick change: a wheel rolls up to one tick (3 mm) before it
+/// counts, so at the tick the tool already moves; 10 s earlier it surely
+/// stood still (motion from rest covers 3 mm in well under a second at any
+/// plausible acceleration). Used by `process`, `align` and `check-markers`.
 pub const DEPARTURE_MARGIN_NS: u64 = 10_000_000_000;
 
 /// Longest alignment window, s: the last 15 min of the quiet interval (the

@@ -19,6 +19,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
+use crate::align::launch::DEPARTURE_MARGIN_NS;
 use crate::align::{QuietWindow, baseline_heading_rad, basic_attitude};
 use crate::earth::attitude::dcm_from_euler;
 use crate::earth::{Geodetic, earth_rate_enu_rad_s};
@@ -28,9 +29,6 @@ use crate::markers::Survey;
 use crate::markers::check::{CheckConfig, CheckReport, PassObs, check_markers};
 use crate::msg;
 use crate::odometer::{WINDOW_NS, WheelCombiner};
-
-/// Levelling ends this long before the first odometer motion (as in `process`).
-const DEPARTURE_MARGIN_NS: u64 = 10_000_000_000;
 
 /// Reads the run and the survey, verifies the markers.
 pub fn check_run(input: &Path, survey_path: &Path, cfg: &CheckConfig) -> Result<CheckReport> {

@@ -23,6 +23,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::innovations::{InnovationLog, Measurement};
 use super::{Emitter, Graph, Sink, Source, Stage};
+use crate::align::launch::DEPARTURE_MARGIN_NS;
 use crate::align::launch::{LaunchAlignment, LaunchPoint, align_launch};
 use crate::align::trap::TrapBins;
 use crate::earth::attitude::{Euler, euler_from_dcm, quat_from_dcm, quat_from_euler, wrap_pi};
@@ -232,12 +233,6 @@ impl Source for InputSource {
 }
 
 // ---------------------------------------------------------------- alignment
-
-/// The mechanization starts this long before the first odometer tick change:
-/// a wheel rolls up to one tick (3 mm) before it counts, so at the tick the
-/// tool already moves; 10 s earlier it surely stood still (motion from rest
-/// covers 3 mm in well under a second at any plausible acceleration).
-const DEPARTURE_MARGIN_NS: u64 = 10_000_000_000;
 
 /// Launch-trap alignment (`align::launch`): bins the samples at rest and
 /// waits for the first odometer motion.
