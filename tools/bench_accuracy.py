@@ -612,13 +612,15 @@ def report(argv: Sequence[str], args: argparse.Namespace, results: list[CaseResu
     return "\n".join(lines) + "\n"
 
 
-def write_section(path: Path, body: str) -> None:
-    """Replace the delimited section of `path` with `body` (append if absent)."""
-    section = f"{SECTION_BEGIN}\n{body.rstrip()}\n{SECTION_END}"
+def write_section(path: Path, body: str, begin_mark: str = SECTION_BEGIN,
+                  end_mark: str = SECTION_END) -> None:
+    """Replace the section of `path` between `begin_mark` and `end_mark` with
+    `body` (append it when absent, create the file when missing); atomic."""
+    section = f"{begin_mark}\n{body.rstrip()}\n{end_mark}"
     text = path.read_text() if path.exists() else ""
-    begin, end = text.find(SECTION_BEGIN), text.find(SECTION_END)
+    begin, end = text.find(begin_mark), text.find(end_mark)
     if begin >= 0 and end > begin:
-        text = text[:begin] + section + text[end + len(SECTION_END):]
+        text = text[:begin] + section + text[end + len(end_mark):]
     else:
         text = text.rstrip("\n") + ("\n\n" if text.strip() else "") + section + "\n"
     tmp = path.with_name(path.name + ".tmp")

@@ -54,6 +54,7 @@ from typing import Any, Sequence
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_accuracy import (  # noqa: E402  (the shared report plumbing)
     capture, cpu_model, default_pignav, default_target_dir, git_commit, log, markdown_table,
+    write_section,
 )
 
 SECTION_BEGIN = "<!-- bench_align:begin -->"
@@ -282,18 +283,6 @@ def report(argv: Sequence[str], args: argparse.Namespace, res: dict[tuple[str, i
     return "\n".join(lines) + "\n"
 
 
-def write_section(path: Path, body: str) -> None:
-    """Replace the delimited section of `path` with `body` (append if absent)."""
-    section = f"{SECTION_BEGIN}\n{body.rstrip()}\n{SECTION_END}"
-    text = path.read_text() if path.exists() else ""
-    begin, end = text.find(SECTION_BEGIN), text.find(SECTION_END)
-    if begin >= 0 and end > begin:
-        text = text[:begin] + section + text[end + len(SECTION_END):]
-    else:
-        text = text.rstrip("\n") + ("\n\n" if text.strip() else "") + section + "\n"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def main(argv: Sequence[str]) -> int:
@@ -316,7 +305,7 @@ def main(argv: Sequence[str]) -> int:
     body = report(argv, args, res)
     sys.stdout.write(body)
     if args.write_benchmarks:
-        write_section(args.write_benchmarks, body)
+        write_section(args.write_benchmarks, body, SECTION_BEGIN, SECTION_END)
         log(f"wrote the bench_align section of {args.write_benchmarks}")
     return 0
 

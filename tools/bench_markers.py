@@ -54,6 +54,11 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_accuracy import (  # noqa: E402  (the shared report plumbing)
+    capture, cpu_model, git_commit, log, write_section,
+)
+
 REPO = Path(__file__).resolve().parent.parent
 SECTION_BEGIN = "<!-- bench_markers:begin -->"
 SECTION_END = "<!-- bench_markers:end -->"
@@ -451,31 +456,10 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def capture(cmd: list[str], cwd: Path | None = None) -> str:
-    """stdout of `cmd` stripped, or '?' when it fails."""
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd)
-    except OSError:
-        return "?"
-    return proc.stdout.strip() if proc.returncode == 0 else "?"
 
 
-def cpu_model() -> str:
-    """The CPU model name from /proc/cpuinfo."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "?"
 
 
-def git_commit() -> str:
-    """Short HEAD commit of the repository, '-dirty' with tracked changes."""
-    commit = capture(["git", "rev-parse", "--short", "HEAD"], cwd=REPO)
-    dirty = capture(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO)
-    return commit + ("-dirty" if dirty not in ("", "?") else "")
 
 
 def report(argv: Sequence[str], args: argparse.Namespace, results: list[CaseResult]) -> str:
@@ -530,23 +514,8 @@ def report(argv: Sequence[str], args: argparse.Namespace, results: list[CaseResu
     return "\n".join(lines) + "\n"
 
 
-def write_section(path: Path, body: str) -> None:
-    """Replace the delimited section of `path` with `body` (append if absent)."""
-    section = f"{SECTION_BEGIN}\n{body.rstrip()}\n{SECTION_END}"
-    text = path.read_text() if path.exists() else ""
-    begin, end = text.find(SECTION_BEGIN), text.find(SECTION_END)
-    if begin >= 0 and end > begin:
-        text = text[:begin] + section + text[end + len(SECTION_END):]
-    else:
-        text = text.rstrip("\n") + ("\n\n" if text.strip() else "") + section + "\n"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
-def log(message: str) -> None:
-    """Progress on stderr."""
-    print(message, file=sys.stderr, flush=True)
 
 
 def main(argv: Sequence[str]) -> int:
@@ -563,7 +532,7 @@ def main(argv: Sequence[str]) -> int:
     body = report(argv, args, results)
     sys.stdout.write(body)
     if args.write_benchmarks:
-        write_section(args.write_benchmarks, body)
+        write_section(args.write_benchmarks, body, SECTION_BEGIN, SECTION_END)
         log(f"wrote the bench_markers section of {args.write_benchmarks}")
     return 0
 
