@@ -398,3 +398,35 @@ fn stats_name_every_pass_and_stage_with_its_time() {
     let batches = |p: &str| rows.iter().find(|r| r[0] == p && r[1] == p).unwrap()[2];
     assert!(batches("forward").parse::<u64>().unwrap() > 0);
 }
+
+#[test]
+fn each_marker_has_a_combined_verdict_with_its_numbers() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.mcap");
+    process(&fixture("markers.csv"), &out, &[]);
+    for r in residuals(&out) {
+        if r.used {
+            // Used, and check-markers finds nothing against it.
+            assert_eq!(r.verdict, "consistent", "{r:?}");
+            assert!(
+                r.verdict_detail
+                    .contains("check-markers: consistent (chi-square"),
+                "{r:?}"
+            );
+        } else {
+            assert!(r.verdict != "consistent" && !r.verdict.is_empty(), "{r:?}");
+        }
+    }
+    // A 20 m blunder: rejected by the gate, and check-markers points at it too.
+    let bad = edited_survey(tmp.path(), "M002", |m| m.latitude_deg += 20.0 / 111_250.0);
+    let out = tmp.path().join("bad.mcap");
+    process(&bad, &out, &[]);
+    let r = residuals(&out);
+    let m = r.iter().find(|r| r.marker_id == "M002").unwrap();
+    assert_eq!(m.verdict, "rejected", "{m:?}");
+    assert!(
+        m.verdict_detail
+            .starts_with("gate: rejected; check-markers: suspect"),
+        "{m:?}"
+    );
+}

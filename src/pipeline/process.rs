@@ -1225,6 +1225,18 @@ pub fn process(
         }
     };
     std::thread::scope(|scope| {
+        // check-markers (the odometer against the survey, independent of the
+        // filters) gives the "suspicious" part of each marker's verdict.
+        let checker = scope.spawn(|| {
+            let cfg = crate::markers::check::CheckConfig {
+                pass_time_sigma_s: opts.pass_time_sigma_s,
+                ..Default::default()
+            };
+            let t0 = Instant::now();
+            let r = crate::cmd::check_markers::check_run(input, survey_path, &cfg);
+            timed("check", "check-markers", t0);
+            r
+        });
         let copier = scope.spawn(|| -> Result<McapWriter> {
             let t0 = Instant::now();
             let mut w = McapWriter::create(&output)?;
@@ -1328,13 +1340,28 @@ pub fn process(
         let copied = copier
             .join()
             .map_err(|_| anyhow::anyhow!("the copy of {} panicked", input.display()))?;
-        let (fwd_spill, alignment, fwd_done, merged, bwd_done) = navigated?;
+        let checked = checker
+            .join()
+            .map_err(|_| anyhow::anyhow!("the marker check of {} panicked", input.display()))?;
+        let (fwd_spill, alignment, mut fwd_done, merged, bwd_done) = navigated?;
         let writer = copied?;
+        let check = match checked {
+            Ok(c) => Some(c),
+            Err(e) => {
+                let text = format!(
+                    "check-markers could not run ({e:#}): the marker verdicts rest on the gate alone"
+                );
+                eprintln!("pignav: warning: {text}");
+                fwd_done.events.push(Event::warn(t_first, text));
+                None
+            }
+        };
 
         // Pass 3: the output file.
         let t0 = Instant::now();
         let mut done = write_output(
             writer,
+            check.as_ref(),
             input,
             summary,
             &index.events,
@@ -1566,6 +1593,7 @@ fn alignment_start(spill: &Spill<FWD>) -> Result<u64> {
 #[allow(clippy::too_many_arguments)]
 fn write_output(
     mut writer: McapWriter,
+    check: Option<&crate::markers::check::CheckReport>,
     input: &Path,
     summary: &Summary,
     input_events: &[Event],
@@ -1864,7 +1892,15 @@ fn write_output(
                 reason.split(':').next().unwrap_or("").to_string()
             },
         );
+        let (verdict, verdict_detail) = marker_verdict(
+            verdicts.get(&m.id).map(String::as_str).unwrap_or(""),
+            &m.id,
+            check,
+        );
+        verdicts.insert(m.id.clone(), verdict.clone());
         residual_msgs.push(msg::MarkerResidual {
+            verdict,
+            verdict_detail,
             timestamp_ns: t_msg,
             marker_id: m.id.clone(),
             kind: m.kind.as_str().into(),
@@ -2071,6 +2107,46 @@ impl ProcessSummary {
     }
 }
 
+/// The combined verdict of one survey point (issue 6 item 3) from the
+/// filters' outcome (`used`, `used in part`, `rejected` or why it is no
+/// correction) and check-markers' verdict, with the numbers behind it.
+fn marker_verdict(
+    outcome: &str,
+    id: &str,
+    check: Option<&crate::markers::check::CheckReport>,
+) -> (String, String) {
+    let c = check.and_then(|r| r.markers.iter().find(|c| c.id == id));
+    let numbers = c.map(|c| {
+        format!(
+            "check-markers: {} (chi-square {:.1}, threshold {:.1}; survey minus the neighbours' odometer prediction along {:.2} across {:.2} up {:.2} m, 1-sigma {:.2}/{:.2}/{:.2} m)",
+            c.verdict,
+            c.chi2,
+            check.map(|r| r.chi2_threshold).unwrap_or(f64::NAN),
+            c.residual_along_m,
+            c.residual_cross_m,
+            c.residual_up_m,
+            c.sigma_along_m,
+            c.sigma_cross_m,
+            c.sigma_up_m
+        )
+    });
+    let suspicious = c.is_some_and(|c| c.verdict != "consistent");
+    let verdict = match outcome {
+        "rejected" => "rejected",
+        _ if suspicious => "suspicious",
+        "used" => "consistent",
+        other => other,
+    };
+    let detail = match (outcome, numbers) {
+        (_, Some(n)) => format!("gate: {outcome}; {n}"),
+        ("used" | "used in part" | "rejected", None) => {
+            format!("gate: {outcome}; check-markers: no verdict")
+        }
+        (_, None) => String::new(),
+    };
+    (verdict.to_string(), detail)
+}
+
 /// Backward minus forward at one epoch, raw and normalized by the combined
 /// 1σ of the two filters (their errors are independent: each uses the
 /// markers on its own side).
@@ -2218,6 +2294,8 @@ fn cross_validation(
             residual_enu_m: Some(r.into()),
             residual_sigma_enu_m: Some(sigma.into()),
             used: o.accepted,
+            verdict: String::new(),
+            verdict_detail: String::new(),
             reason: format!(
                 "leave-one-out: survey minus the solution without this marker; NIS {:.1}{}",
                 l.nis,
