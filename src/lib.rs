@@ -5,6 +5,7 @@
 //! over bounded channels; `sim` makes realistic synthetic runs; `report`
 //! evaluates against truth.
 pub mod align;
+pub mod calib;
 pub mod cmd;
 pub mod earth;
 pub mod filter;

@@ -54,6 +54,22 @@ enum Command {
         /// No sensor errors, slips, blunders or noise (tests of the navigation math).
         #[arg(long)]
         perfect: bool,
+        /// IMU error class of the navigation run; the same --seed and class draw the same
+        /// constant IMU errors as `--stand --stand-errors` (calibrate it on that stand run).
+        #[arg(long, value_enum, default_value = "nominal")]
+        imu_errors: pignav::sim::errors::ImuErrorClass,
+        /// Simulate a calibration stand run instead: DIR/stand.mcap (/imu) and DIR/errors.json.
+        #[arg(long)]
+        stand: bool,
+        /// IMU error class of the stand run.
+        #[arg(long, value_enum, default_value = "nominal", requires = "stand")]
+        stand_errors: pignav::sim::errors::ImuErrorClass,
+        /// Stand: the IMU axes along the table axis, one rotation cycle each (e.g. xyz).
+        #[arg(long, default_value = "xyz", requires = "stand")]
+        stand_cycles: String,
+        /// Stand: tilt of the table axis above the horizontal, deg.
+        #[arg(long, default_value_t = 0.0, requires = "stand")]
+        stand_axis_tilt_deg: f64,
         /// Replace existing files in DIR.
         #[arg(long)]
         force: bool,
@@ -81,6 +97,9 @@ enum Command {
         /// Also write the forward and backward solutions (/nav/forward, /nav/backward).
         #[arg(long)]
         diagnostics: bool,
+        /// IMU calibration (CAL.json of `pignav calibrate`) applied to every /imu sample.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
         /// Exit 1 (after writing the output) when the run fails the quality thresholds:
         /// separation beyond 3 sigma on over 2 % of the route, damaged or faulty input,
         /// or over one marker in ten rejected.
@@ -201,6 +220,29 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// IMU calibration from a rough single-axis stand run (three rotation cycles) -> CAL.json.
+    Calibrate {
+        /// The stand run (topic /imu).
+        stand: PathBuf,
+        /// Stand latitude, deg [default: metadata pignav.run stand.latitude_deg].
+        #[arg(long)]
+        latitude_deg: Option<f64>,
+        /// Stand ellipsoidal height, m [default: metadata stand.height_m, else 0].
+        #[arg(long)]
+        height_m: Option<f64>,
+        /// Approximate azimuth of the table axis, deg (checked against the gyros).
+        #[arg(long)]
+        axis_azimuth_deg: Option<f64>,
+        /// Output CAL.json.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Replace an existing output file.
+        #[arg(long)]
+        force: bool,
+        /// No summary on stderr.
+        #[arg(long, short)]
+        quiet: bool,
+    },
     /// Marker verification before navigation: odometer chords vs surveyed distances and directions; suspect markers.
     CheckMarkers {
         /// The raw run (contract §2 topics /imu, /odometer, /marker_pass).
@@ -238,10 +280,35 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             vibration_s,
             quiet_s,
             perfect,
+            imu_errors,
+            stand,
+            stand_errors,
+            stand_cycles,
+            stand_axis_tilt_deg,
             force,
             quiet,
             dir,
         } => {
+            if stand {
+                let cycles = stand_cycles
+                    .chars()
+                    .map(|c| "xyz".find(c))
+                    .collect::<Option<Vec<usize>>>()
+                    .filter(|v| !v.is_empty())
+                    .ok_or_else(|| {
+                        anyhow::anyhow!("--stand-cycles `{stand_cycles}`: give IMU axes x, y, z")
+                    })?;
+                let cfg = pignav::sim::stand::StandConfig {
+                    seed,
+                    imu_rate_hz,
+                    cycles,
+                    axis_tilt_deg: stand_axis_tilt_deg,
+                    errors: stand_errors,
+                    ..Default::default()
+                };
+                pignav::cmd::simulate::simulate_stand(&cfg, &dir, force, quiet)?;
+                return Ok(());
+            }
             let cfg = SimConfig {
                 length_km,
                 marker_spacing_m,
@@ -253,6 +320,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 warmup_s,
                 vibration_s,
                 quiet_s,
+                imu_errors,
                 ..SimConfig::default()
             };
             pignav::cmd::simulate::simulate(&cfg, &dir, force, quiet)?;
@@ -263,6 +331,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             output,
             aiding,
             diagnostics,
+            calibration,
             strict,
             cross_validate,
             pass_time_sigma_s,
@@ -278,6 +347,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 rate_hz,
                 force,
                 quiet,
+                calibration: calibration
+                    .map(|p| pignav::cmd::calibrate::read_calibration(&p).map(|c| (p, c)))
+                    .transpose()?,
                 ..Default::default()
             };
             let s = pignav::pipeline::process::process(&run, &markers, output.as_deref(), &opts)?;
@@ -458,6 +530,27 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     s.passes,
                     output.display()
                 );
+            }
+        }
+        Command::Calibrate {
+            stand,
+            latitude_deg,
+            height_m,
+            axis_azimuth_deg,
+            output,
+            force,
+            quiet,
+        } => {
+            let opts = pignav::cmd::calibrate::CalibrateOptions {
+                latitude_deg,
+                height_m,
+                axis_azimuth_deg,
+                force,
+                quiet,
+            };
+            let c = pignav::cmd::calibrate::calibrate(&stand, &output, &opts)?;
+            if !quiet {
+                eprint!("{}", pignav::cmd::calibrate::summary(&c, &output));
             }
         }
         Command::CheckMarkers {

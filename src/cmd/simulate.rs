@@ -84,6 +84,49 @@ pub fn simulate(cfg: &SimConfig, dir: &Path, force: bool, quiet: bool) -> Result
     Ok(files)
 }
 
+/// Simulates a stand run (`sim::stand`) into `dir`: `stand.mcap` (`/imu` and
+/// the `pignav.run` metadata with the stand's position) and `errors.json`.
+pub fn simulate_stand(
+    cfg: &crate::sim::stand::StandConfig,
+    dir: &Path,
+    force: bool,
+    quiet: bool,
+) -> Result<PathBuf> {
+    let (run_path, errors_path) = (dir.join("stand.mcap"), dir.join("errors.json"));
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create directory {}", dir.display()))?;
+    if !force {
+        for p in [&run_path, &errors_path] {
+            if p.exists() {
+                bail!("{} exists; pass --force to replace it", p.display());
+            }
+        }
+    }
+    let mut sim = crate::sim::stand::StandSimulator::new(cfg)?;
+    let mut run = McapWriter::create(&run_path)?;
+    run.write_metadata("pignav.run", &sim.run_metadata())?;
+    let imu = run.channel::<ImuSample>("/imu")?;
+    let total_s = sim.duration_ns() / 1_000_000_000;
+    let progress = Progress::new("simulate --stand", total_s, "s", quiet);
+    while let Some(m) = sim.next_sample() {
+        if m.timestamp_ns % 10_000_000_000 == 0 {
+            progress.set(m.timestamp_ns / 1_000_000_000);
+        }
+        run.write(&imu, m.timestamp_ns, &m)?;
+    }
+    write_atomically(&errors_path, |w| {
+        serde_json::to_writer_pretty(&mut *w, sim.drawn())?;
+        Ok(std::io::Write::write_all(w, b"\n")?)
+    })?;
+    run.finish()?;
+    progress.finish(&format!(
+        "stand run, {} cycles, {total_s} s -> {}",
+        cfg.cycles.len(),
+        dir.display()
+    ));
+    Ok(run_path)
+}
+
 /// Writes a small file through a temporary name in the same directory, then renames it.
 pub fn write_atomically(
     path: &Path,

@@ -72,6 +72,8 @@ pub struct ProcessOptions {
     pub pass_time_sigma_s: f64,
     pub force: bool,
     pub quiet: bool,
+    /// `--calibration`: CAL.json's path and contents, applied to every /imu sample.
+    pub calibration: Option<(PathBuf, crate::calib::Calibration)>,
 }
 
 impl Default for ProcessOptions {
@@ -85,6 +87,7 @@ impl Default for ProcessOptions {
             pass_time_sigma_s: 0.05,
             force: false,
             quiet: false,
+            calibration: None,
         }
     }
 }
@@ -158,6 +161,7 @@ const BATCH: usize = 1024;
 struct InputSource {
     messages: IndexedMessages,
     check: NavCheck,
+    correction: Option<crate::calib::ImuCorrection>,
 }
 
 impl Source for InputSource {
@@ -176,12 +180,18 @@ impl Source for InputSource {
                     dt_s,
                     dtheta_rad,
                     dv_m_s,
-                }) => batch.push(Input::Imu(ImuIncrement {
-                    t_ns,
-                    dt_s,
-                    dtheta_rad,
-                    dv_m_s,
-                })),
+                }) => {
+                    let (dtheta_rad, dv_m_s) = match &self.correction {
+                        Some(c) => c.apply(&dtheta_rad, &dv_m_s, dt_s),
+                        None => (dtheta_rad, dv_m_s),
+                    };
+                    batch.push(Input::Imu(ImuIncrement {
+                        t_ns,
+                        dt_s,
+                        dtheta_rad,
+                        dv_m_s,
+                    }))
+                }
                 Some(Checked::Odometer { t_ns, ticks }) => {
                     batch.push(Input::Odometer { t_ns, ticks })
                 }
@@ -1064,6 +1074,7 @@ pub fn process(
     }
     let survey = Survey::read_path(survey_path)?;
     let mut index = read_input_index(input, opts.quiet)?;
+    index.correction = opts.calibration.as_ref().map(|(_, c)| c.correction());
     if opts.aiding == Aiding::Full
         && index
             .summary
@@ -1294,6 +1305,7 @@ fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
         summary,
         events,
         check,
+        correction: None,
     })
 }
 
@@ -1305,6 +1317,8 @@ struct InputIndex {
     summary: Summary,
     events: Vec<Event>,
     check: CheckConfig,
+    /// `--calibration`, applied to every /imu sample as it is decoded.
+    correction: Option<crate::calib::ImuCorrection>,
 }
 
 /// One pass: read the navigation topics (forward, or in reverse over `range`),
@@ -1340,6 +1354,7 @@ where
             order,
         )?,
         check: NavCheck::new(index.check, reverse),
+        correction: index.correction,
     };
     let port = g.source("read", src);
     let port = g.stage(label, port, stage);
@@ -1771,7 +1786,16 @@ fn write_output(
         "pass_time_sigma_s".to_string(),
         opts.pass_time_sigma_s.to_string(),
     );
-    meta.insert("calibration".to_string(), "none".to_string());
+    let calibration = match &opts.calibration {
+        Some((path, c)) => serde_json::json!({
+            "file": path.file_name().map(|s| s.to_string_lossy()),
+            "format": c.format,
+            "stand_run": c.stand_run,
+        })
+        .to_string(),
+        None => "none".to_string(),
+    };
+    meta.insert("calibration".to_string(), calibration);
     meta.insert("survey".to_string(), survey_path_name(input, survey));
     meta.insert("alignment".to_string(), serde_json::to_string(alignment)?);
     meta.insert("markers_used".to_string(), used_count.to_string());

@@ -232,3 +232,47 @@ pub struct OdometerErrors {
     pub slips: Vec<Slip>,
     pub stuck: Option<Stuck>,
 }
+
+/// Error class of the simulated IMU: `nominal` is the datasheet class
+/// ([`gyro_spec`], [`accel_spec`]); `large` is an IMU drifted from its
+/// datasheet (issue 5): gyro scale 500 ppm and non-orthogonality 0.1 deg,
+/// accelerometer bias 1 mg, scale 500 ppm and misalignment 0.05 deg (all as
+/// the 1σ of the draw; the other terms stay nominal). One definition for the
+/// navigation run (`--imu-errors`) and the stand run (`--stand-errors`); the
+/// same seed and class draw the same constant errors for both (same streams).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ImuErrorClass {
+    #[default]
+    Nominal,
+    Large,
+}
+
+impl ImuErrorClass {
+    pub fn is_nominal(&self) -> bool {
+        *self == ImuErrorClass::Nominal
+    }
+    pub fn gyro_spec(self) -> TriadSpec {
+        let s = gyro_spec();
+        match self {
+            ImuErrorClass::Nominal => s,
+            ImuErrorClass::Large => TriadSpec {
+                scale_sigma: 500e-6,
+                misalignment_sigma_rad: 0.1f64.to_radians(),
+                ..s
+            },
+        }
+    }
+    pub fn accel_spec(self) -> TriadSpec {
+        let s = accel_spec();
+        match self {
+            ImuErrorClass::Nominal => s,
+            ImuErrorClass::Large => TriadSpec {
+                bias_sigma: 1000.0 * UG_M_S2,
+                scale_sigma: 500e-6,
+                misalignment_sigma_rad: 0.05f64.to_radians(),
+                ..s
+            },
+        }
+    }
+}

@@ -83,6 +83,7 @@ pub mod errors;
 pub mod rng;
 pub mod route;
 pub mod speed;
+pub mod stand;
 pub mod vib;
 
 #[cfg(test)]
@@ -169,6 +170,9 @@ pub struct SimConfig {
     pub vibration_accel_rms_m_s2: f64,
     /// `tool.id` in the run metadata.
     pub tool_id: String,
+    /// IMU error class (errors.json names it only when not nominal).
+    #[serde(skip_serializing_if = "errors::ImuErrorClass::is_nominal")]
+    pub imu_errors: errors::ImuErrorClass,
 }
 
 impl Default for SimConfig {
@@ -196,6 +200,7 @@ impl Default for SimConfig {
             vibration_angular_rms_deg_s: 0.2,
             vibration_accel_rms_m_s2: 0.3,
             tool_id: "SIM-1420".to_string(),
+            imu_errors: errors::ImuErrorClass::Nominal,
         }
     }
 }
@@ -513,8 +518,9 @@ impl Simulator {
         });
 
         // IMU errors.
-        let gyro_e = TriadErrors::draw(&errors::gyro_spec(), seed, Stream::GyroConst, perfect);
-        let accel_e = TriadErrors::draw(&errors::accel_spec(), seed, Stream::AccelConst, perfect);
+        let (gyro_spec, accel_spec) = (cfg.imu_errors.gyro_spec(), cfg.imu_errors.accel_spec());
+        let gyro_e = TriadErrors::draw(&gyro_spec, seed, Stream::GyroConst, perfect);
+        let accel_e = TriadErrors::draw(&accel_spec, seed, Stream::AccelConst, perfect);
         let gyro = TriadState::new(&gyro_e, seed, Stream::GyroNoise, perfect);
         let accel = TriadState::new(&accel_e, seed, Stream::AccelNoise, perfect);
 

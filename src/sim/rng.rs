@@ -25,6 +25,7 @@ pub enum Stream {
     Odometer = 8,
     Vibration = 9,
     Slips = 10,
+    Stand = 11,
 }
 
 /// xoshiro256** (Blackman & Vigna 2018).
