@@ -612,13 +612,14 @@ def report(argv: Sequence[str], args: argparse.Namespace, results: list[CaseResu
     return "\n".join(lines) + "\n"
 
 
-def write_section(path: Path, body: str) -> None:
-    """Replace the delimited section of `path` with `body` (append if absent)."""
-    section = f"{SECTION_BEGIN}\n{body.rstrip()}\n{SECTION_END}"
+def write_section(path: Path, body: str, marks: tuple[str, str] = (SECTION_BEGIN, SECTION_END)) -> None:
+    """Replace the section of `path` between `marks` with `body` (append if absent)."""
+    mark_begin, mark_end = marks
+    section = f"{mark_begin}\n{body.rstrip()}\n{mark_end}"
     text = path.read_text() if path.exists() else ""
-    begin, end = text.find(SECTION_BEGIN), text.find(SECTION_END)
+    begin, end = text.find(mark_begin), text.find(mark_end)
     if begin >= 0 and end > begin:
-        text = text[:begin] + section + text[end + len(SECTION_END):]
+        text = text[:begin] + section + text[end + len(mark_end):]
     else:
         text = text.rstrip("\n") + ("\n\n" if text.strip() else "") + section + "\n"
     tmp = path.with_name(path.name + ".tmp")
