@@ -204,15 +204,18 @@ def stand_tables(results: list[dict[str, Any]]) -> str:
 
 
 def nav_table(results: list[dict[str, Any]]) -> str:
-    header = ["IMU (large errors)", "seeds", f"H80 m (class ≤1100)", "V80 m (class ≤1100)",
+    header = ["IMU (large errors)", "seeds", "H80 m (class ≤1100)", "V80 m (class ≤1100)",
               "all H80 m", "all V80 m", "all H max m", "markers used", "process s",
-              f"target H80/V80", "met?"]
+              "target H80/V80", "met?"]
     rows = []
     for label in ("without", "with"):
         rs = [r[label] for r in results]
-        h80, v80 = [r["h80"] for r in rs], [r["v80"] for r in rs]
-        met = statistics.median(h80) <= TARGET_M and statistics.median(v80) <= TARGET_M
-        rows.append([f"{label} calibration", str(len(rs)), ba.spread(h80, ba.fmt_m), ba.spread(v80, ba.fmt_m),
+        # NaN: no interval between two used markers falls in the class (markers rejected).
+        h80, v80 = [r["h80"] for r in rs if r["h80"] == r["h80"]], [r["v80"] for r in rs if r["v80"] == r["v80"]]
+        none = len(rs) - len(h80)
+        met = (none == 0 and statistics.median(h80) <= TARGET_M and statistics.median(v80) <= TARGET_M)
+        note = f" ({none} seed(s) with no interval in the class)" if none else ""
+        rows.append([f"{label} calibration", str(len(rs)), ba.spread(h80, ba.fmt_m) + note, ba.spread(v80, ba.fmt_m),
                      ba.spread([r["all_h80"] for r in rs], ba.fmt_m), ba.spread([r["all_v80"] for r in rs], ba.fmt_m),
                      ba.spread([r["all_hmax"] for r in rs], ba.fmt_m),
                      ba.spread([float(r["used"]) for r in rs], lambda x: f"{x:g}"),

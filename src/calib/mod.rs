@@ -36,6 +36,10 @@
 //! 6. Each group's weights are scaled by its a-posteriori variance factor
 //!    (χ²/dof, when above 1): the covariance is checked against the scatter.
 //!    Bias sigmas get the bias instability (run-to-run) added in quadrature.
+//!    The gyro covariance gets the accelerometer fit's, propagated through the
+//!    gravity directions (J P_a Jᵀ): without it the misalignments of the gyro
+//!    axes that turn in the plane set by the estimated accelerometer terms
+//!    (the z cycle's) came out 2-5σ off in 10 seeds.
 //!
 //! The CLI repeats 2-6 on the corrected increments once (relinearization) and
 //! composes the two results.
@@ -654,13 +658,19 @@ fn accel_model(p: &SVector<f64, 9>) -> TriadModel {
     }
 }
 
+/// Unit gravity directions of the pauses through the accelerometer model `p`.
+fn gravity_directions(pauses: &[Pause], p: &SVector<f64, 9>) -> Vec<Vector3<f64>> {
+    let model = accel_model(p);
+    let ai = model.m.try_inverse().unwrap_or_else(Matrix3::identity);
+    pauses
+        .iter()
+        .map(|q| (ai * (q.force_m_s2 - model.bias)).normalize())
+        .collect()
+}
+
 /// Gauss–Newton on |M⁻¹(f̃ − b)| = g: dr/db = −w, dr/dM_kl = −w_k y_l with
 /// y = M⁻¹(f̃ − b), w = M⁻ᵀ ŷ.
-fn fit_accel(
-    pauses: &[Pause],
-    g_m_s2: f64,
-    cfg: &CalibConfig,
-) -> Result<(TriadEstimate, f64, f64), CalibError> {
+fn fit_accel(pauses: &[Pause], g_m_s2: f64, cfg: &CalibConfig) -> Result<AccelFit, CalibError> {
     let mut p = SVector::<f64, 9>::zeros();
     let mut cov = SMatrix::<f64, 9, 9>::zeros();
     let (mut rms, mut chi2_dof) = (0.0, 0.0);
@@ -714,15 +724,27 @@ fn fit_accel(
     }
     let floor = cfg.accel_bias_instability_m_s2;
     let bias_sigma = Vector3::from_fn(|i, _| (cov[(i, i)] + floor * floor).sqrt());
-    Ok((
-        TriadEstimate {
+    Ok(AccelFit {
+        estimate: TriadEstimate {
             model,
             bias_sigma,
             e_sigma,
         },
+        p,
+        cov,
         rms,
         chi2_dof,
-    ))
+    })
+}
+
+/// The accelerometer fit: the estimate, its parameters and their covariance
+/// (scaled by the a-posteriori factor, without the bias instability).
+struct AccelFit {
+    estimate: TriadEstimate,
+    p: SVector<f64, 9>,
+    cov: SMatrix<f64, 9, 9>,
+    rms: f64,
+    chi2_dof: f64,
 }
 
 type Row = SVector<f64, 12>;
@@ -805,10 +827,7 @@ fn gyro_equations(
     eqs
 }
 
-fn solve_gyro(
-    eqs: &[(Row, f64, f64, usize)],
-    cfg: &CalibConfig,
-) -> Result<(TriadEstimate, [f64; 2]), CalibError> {
+fn solve_gyro(eqs: &[(Row, f64, f64, usize)]) -> Result<GyroFit, CalibError> {
     let mut scale = [1.0f64; 2];
     let mut factors = [0.0; 2];
     let mut result = None;
@@ -848,6 +867,21 @@ fn solve_gyro(
         result = Some((x, ni));
     }
     let (x, ni) = result.expect("two passes ran");
+    Ok(GyroFit {
+        x,
+        cov: ni,
+        factors,
+    })
+}
+
+/// The gyro solution x = (vec E, b), its covariance, the group factors.
+struct GyroFit {
+    x: Row,
+    cov: SMatrix<f64, 12, 12>,
+    factors: [f64; 2],
+}
+
+fn gyro_estimate(x: &Row, ni: &SMatrix<f64, 12, 12>, cfg: &CalibConfig) -> TriadEstimate {
     let mut m = Matrix3::identity();
     let mut e_sigma = Matrix3::zeros();
     for i in 0..3 {
@@ -857,17 +891,14 @@ fn solve_gyro(
         }
     }
     let floor = cfg.gyro_bias_instability_rad_s;
-    Ok((
-        TriadEstimate {
-            model: TriadModel {
-                m,
-                bias: Vector3::new(x[9], x[10], x[11]),
-            },
-            bias_sigma: Vector3::from_fn(|i, _| (ni[(9 + i, 9 + i)] + floor * floor).sqrt()),
-            e_sigma,
+    TriadEstimate {
+        model: TriadModel {
+            m,
+            bias: Vector3::new(x[9], x[10], x[11]),
         },
-        factors,
-    ))
+        bias_sigma: Vector3::from_fn(|i, _| (ni[(9 + i, 9 + i)] + floor * floor).sqrt()),
+        e_sigma,
+    }
 }
 
 /// Estimates both triads from one pass's data (errors left in the data by
@@ -875,15 +906,31 @@ fn solve_gyro(
 pub fn estimate(data: &StandData, site: &Site, cfg: &CalibConfig) -> Result<Estimate, CalibError> {
     let cycles = find_cycles(data, cfg)?;
     let g = site.gravity_m_s2();
-    let (accel, accel_rms, accel_chi2) = fit_accel(&data.pauses, g, cfg)?;
-    let ai = accel.model.m.try_inverse().expect("fit_accel checked it");
-    let f_unit: Vec<Vector3<f64>> = data
-        .pauses
-        .iter()
-        .map(|q| (ai * (q.force_m_s2 - accel.model.bias)).normalize())
-        .collect();
+    let af = fit_accel(&data.pauses, g, cfg)?;
+    let (accel, accel_rms, accel_chi2) = (af.estimate, af.rms, af.chi2_dof);
+    let f_unit = gravity_directions(&data.pauses, &af.p);
     let eqs = gyro_equations(data, &cycles, &f_unit, accel_rms, site);
-    let (gyro, factors) = solve_gyro(&eqs, cfg)?;
+    let gf = solve_gyro(&eqs)?;
+    let factors = gf.factors;
+    // The gyro solution leans on the accelerometer's gravity directions (the
+    // plane a cycle turns in): its covariance gets J P_a Jᵀ, J = ∂x_g/∂p_a by
+    // central differences of ±1σ (the fit is linear in x_g, smooth in p_a).
+    let mut j = SMatrix::<f64, 12, 9>::zeros();
+    for k in 0..9 {
+        let h = af.cov[(k, k)].sqrt();
+        if h == 0.0 {
+            continue;
+        }
+        let mut x_pm = [Row::zeros(); 2];
+        for (sign, x) in [1.0, -1.0].iter().zip(x_pm.iter_mut()) {
+            let mut p = af.p;
+            p[k] += sign * h;
+            let fu = gravity_directions(&data.pauses, &p);
+            *x = solve_gyro(&gyro_equations(data, &cycles, &fu, accel_rms, site))?.x;
+        }
+        j.set_column(k, &((x_pm[0] - x_pm[1]) / (2.0 * h)));
+    }
+    let gyro = gyro_estimate(&gf.x, &(gf.cov + j * af.cov * j.transpose()), cfg);
     // Gyrocompassing of the table axis at each cycle's pauses (mod 180 deg).
     let gi = gyro.model.m.try_inverse().expect("near identity");
     let (mut cs, mut sn) = (0.0, 0.0);
