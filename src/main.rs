@@ -58,7 +58,8 @@ enum Command {
         /// constant IMU errors as `--stand --stand-errors` (calibrate it on that stand run).
         #[arg(long, value_enum, default_value = "nominal")]
         imu_errors: pignav::sim::errors::ImuErrorClass,
-        /// Simulate a calibration stand run instead: DIR/stand.mcap (/imu) and DIR/errors.json.
+        /// Simulate a calibration stand run instead: DIR/stand.mcap (/imu) and DIR/errors.json
+        /// (of the options above only --seed and --imu-rate-hz apply).
         #[arg(long)]
         stand: bool,
         /// IMU error class of the stand run.

@@ -749,11 +749,16 @@ struct AccelFit {
 
 type Row = SVector<f64, 12>;
 
+/// Above this a-posteriori factor of the pause invariants the latitude is
+/// wrong (a 1 deg error gives ~15 on a nominal run, 12 deg ~2000), not the
+/// gyros: their biases are estimated whatever their size.
+const MAX_PAUSE_CHI2_DOF: f64 = 100.0;
+
 /// Noise floors of the weights (noiseless data would give infinite weights):
 /// far below any real sensor (ARW alone is ~1e-6 rad per rotation), far
 /// above f64 rounding of the accumulated sums.
 const SIGMA_FLOOR_RAD: f64 = 1e-9;
-const SIGMA_FLOOR_RAD_S: f64 = 1e-13;
+const SIGMA_FLOOR_RAD_S: f64 = 1e-10;
 const SIGMA_FLOOR_M_S2: f64 = 1e-9;
 
 /// Gyro equations of a stand run: (row, residual, sigma, group 0 segment / 1 pause).
@@ -963,6 +968,19 @@ pub fn estimate(data: &StandData, site: &Site, cfg: &CalibConfig) -> Result<Esti
         },
         axis_azimuth_deg,
     })
+}
+
+/// Refuses an estimate whose pause invariants do not fit (a wrong latitude);
+/// meant for the final, relinearized pass (the first pass of a large-error
+/// IMU carries its linearization error in these factors).
+pub fn check_fit(e: &Estimate, site: &Site) -> Result<(), CalibError> {
+    if e.fit.gyro_pause_chi2_dof > MAX_PAUSE_CHI2_DOF {
+        return Err(CalibError::Fit(format!(
+            "the Earth rate at the pauses does not fit latitude {} deg (chi2/dof {:.0}, about 1 expected): check --latitude-deg",
+            site.latitude_deg, e.fit.gyro_pause_chi2_dof
+        )));
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------- CAL.json

@@ -35,7 +35,9 @@ fn calibrate_sim(cfg: &StandConfig) -> (Result<Estimate, CalibError>, StandSimul
     };
     let out = run(None).and_then(|e1| {
         let c = ImuCorrection::new(&e1.gyro.model, &e1.accel.model).unwrap();
-        run(Some(c)).map(|e2| Estimate {
+        let e2 = run(Some(c))?;
+        check_fit(&e2, &site)?;
+        Ok(e2).map(|e2| Estimate {
             gyro: TriadEstimate {
                 model: e1.gyro.model.compose(&e2.gyro.model),
                 ..e2.gyro
@@ -264,4 +266,40 @@ fn cal_json_round_trips_and_rejects_other_formats() {
     let d = StandSimulator::new(&short(ImuErrorClass::Nominal, true)).unwrap();
     let diff = (e.axis_azimuth_deg - d.drawn().axis_azimuth_true_deg).rem_euclid(180.0);
     assert!(diff.min(180.0 - diff) < 0.5, "{diff}");
+}
+
+#[test]
+fn a_wrong_latitude_is_refused() {
+    // The stand is at 52 deg; the estimator is told 40 deg: Ω sin φ differs by
+    // Ω (sin 52° − sin 40°) = 1.1e-5 rad/s, ~50 times the pause-mean noise.
+    let cfg = short(ImuErrorClass::Nominal, false);
+    let mut sim = StandSimulator::new(&cfg).unwrap();
+    let cc = CalibConfig::default();
+    let mut samples = Vec::new();
+    while let Some(m) = sim.next_sample() {
+        let (a, v) = (m.delta_angle.unwrap(), m.delta_velocity.unwrap());
+        samples.push((
+            m.timestamp_ns,
+            Vector3::new(a.x, a.y, a.z),
+            Vector3::new(v.x, v.y, v.z),
+        ));
+    }
+    let mut det = RestDetector::new(&cc);
+    for (t, th, _) in &samples {
+        det.push(*t, 0.005, th);
+    }
+    let mut acc = StandAccumulator::new(det.finish(), None);
+    for (t, th, v) in &samples {
+        acc.push(*t, 0.005, th, v);
+    }
+    let data = acc.finish();
+    let site = |latitude_deg| Site {
+        latitude_deg,
+        height_m: cfg.height_m,
+    };
+    let right = estimate(&data, &site(52.0), &cc).unwrap();
+    assert!(check_fit(&right, &site(52.0)).is_ok(), "{:?}", right.fit);
+    let e = estimate(&data, &site(40.0), &cc).unwrap();
+    let err = check_fit(&e, &site(40.0)).unwrap_err().to_string();
+    assert!(err.contains("does not fit latitude 40"), "{err}");
 }

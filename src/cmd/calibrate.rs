@@ -148,6 +148,8 @@ pub fn calibrate(stand: &Path, output: &Path, opts: &CalibrateOptions) -> Result
     let c1 = ImuCorrection::new(&e1.gyro.model, &e1.accel.model)
         .context("the first estimate is singular")?;
     let e2 = pass(Some(c1))?;
+    calib::check_fit(&e2, &site)
+        .map_err(|e| anyhow::anyhow!("{}: topic /imu: cannot calibrate: {e}", stand.display()))?;
     let compose = |outer: &TriadEstimate, inner: &TriadEstimate| TriadEstimate {
         model: outer.model.compose(&inner.model),
         ..*inner

@@ -50,7 +50,9 @@
 //!   N_arw √Δt, σ_Δv = n √Δt. Class: FOG 0.05 deg/h bias, 0.01 deg/h GM (1 h),
 //!   0.005 deg/√h, 30 ppm, 10"; accelerometers 100 µg, 20 µg GM (30 min),
 //!   20 µg/√Hz, 100 ppm, 20"; warm-up +0.3 deg/h and +100 µg on every axis,
-//!   τ = 5 min (integrated exactly).
+//!   τ = 5 min (integrated exactly). `imu_errors: large` (`--imu-errors
+//!   large`) draws from the large class of `errors::ImuErrorClass` instead,
+//!   the same draws as a stand run (`stand`) of the same seed.
 //! * Vibration (`vib`): real small body motion during the gas let-in: attitude
 //!   (z-y-x small angles applied in the body, 0.2 deg/s rms per axis) and ENU
 //!   displacement (0.3 m/s² rms per axis, ~0.1 mm), 6 sinusoids of 5-60 Hz per

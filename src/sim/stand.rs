@@ -365,3 +365,66 @@ impl StandSimulator {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{SimConfig, Simulator};
+
+    #[test]
+    fn the_same_seed_draws_the_same_imu_for_stand_and_navigation() {
+        for errors in [ImuErrorClass::Nominal, ImuErrorClass::Large] {
+            let stand = StandSimulator::new(&StandConfig {
+                seed: 7,
+                errors,
+                ..Default::default()
+            })
+            .unwrap();
+            let nav = Simulator::new(&SimConfig {
+                seed: 7,
+                imu_errors: errors,
+                length_km: 1.0,
+                ..Default::default()
+            })
+            .unwrap();
+            let (s, n) = (stand.drawn(), nav.drawn());
+            assert_eq!(s.gyro.matrix(), n.gyro.matrix());
+            assert_eq!(s.accel.matrix(), n.accel.matrix());
+            assert_eq!((s.gyro.bias, s.accel.bias), (n.gyro.bias, n.accel.bias));
+        }
+        // And the large class is large: 500 ppm gyro scale class (1σ), so the
+        // three drawn scales are not all below 50 ppm (P ≈ 5e-4 per seed).
+        let big = StandSimulator::new(&StandConfig {
+            seed: 7,
+            errors: ImuErrorClass::Large,
+            ..Default::default()
+        })
+        .unwrap();
+        assert!(big.drawn().gyro.scale.iter().any(|s| s.abs() > 50e-6));
+    }
+
+    #[test]
+    fn at_rest_the_increments_are_the_earth_rate_and_gravity() {
+        // Noiseless nominal errors: during the warm-up rest |Δθ|/Δt = Ω and
+        // |Δv|/Δt = g to the injected scale errors (≤ 1e-3 relative here).
+        let mut s = StandSimulator::new(&StandConfig {
+            noiseless: true,
+            ..Default::default()
+        })
+        .unwrap();
+        let lat = 52f64.to_radians();
+        let g = earth::normal_gravity_m_s2(lat, 100.0);
+        for _ in 0..1000 {
+            let m = s.next_sample().unwrap();
+            let dt = m.interval_ns as f64 * 1e-9;
+            let a = m.delta_angle.unwrap();
+            let v = m.delta_velocity.unwrap();
+            let w = (a.x * a.x + a.y * a.y + a.z * a.z).sqrt() / dt;
+            let f = (v.x * v.x + v.y * v.y + v.z * v.z).sqrt() / dt;
+            // Gyro bias 0.05 deg/h class (3σ 0.15) on a 15 deg/h Earth rate: 1 %.
+            assert!((w / earth::OMEGA_IE_RAD_S - 1.0).abs() < 0.02, "{w}");
+            // Accelerometer bias 100 µg class and 100 ppm scale: 5e-4 relative.
+            assert!((f / g - 1.0).abs() < 1e-3, "{f}");
+        }
+    }
+}
