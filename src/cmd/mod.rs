@@ -2,6 +2,7 @@
 //! the pure library modules. `main.rs` only parses arguments and maps errors.
 
 pub mod align;
+pub mod calibrate;
 pub mod check_markers;
 pub mod export;
 pub mod import;

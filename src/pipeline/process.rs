@@ -81,9 +81,11 @@ pub struct ProcessOptions {
     pub force: bool,
     pub quiet: bool,
     /// Inputs per batch and batches per channel of the stage graphs: tuning
-    /// only, the output does not depend on them (tests/process.rs).
+    /// only, the output does not depend on them (tests/chunking.rs).
     pub batch: usize,
     pub channel_capacity: usize,
+    /// `--calibration`: CAL.json's path and contents, applied to every /imu sample.
+    pub calibration: Option<(PathBuf, crate::calib::Calibration)>,
 }
 
 impl Default for ProcessOptions {
@@ -100,6 +102,7 @@ impl Default for ProcessOptions {
             quiet: false,
             batch: BATCH,
             channel_capacity: CHANNEL_CAPACITY,
+            calibration: None,
         }
     }
 }
@@ -194,6 +197,7 @@ struct InputSource {
     messages: IndexedMessages,
     check: NavCheck,
     batch: usize,
+    correction: Option<crate::calib::ImuCorrection>,
 }
 
 impl Source for InputSource {
@@ -212,12 +216,18 @@ impl Source for InputSource {
                     dt_s,
                     dtheta_rad,
                     dv_m_s,
-                }) => batch.push(Input::Imu(ImuIncrement {
-                    t_ns,
-                    dt_s,
-                    dtheta_rad,
-                    dv_m_s,
-                })),
+                }) => {
+                    let (dtheta_rad, dv_m_s) = match &self.correction {
+                        Some(c) => c.apply(&dtheta_rad, &dv_m_s, dt_s),
+                        None => (dtheta_rad, dv_m_s),
+                    };
+                    batch.push(Input::Imu(ImuIncrement {
+                        t_ns,
+                        dt_s,
+                        dtheta_rad,
+                        dv_m_s,
+                    }))
+                }
                 Some(Checked::Odometer { t_ns, ticks }) => {
                     batch.push(Input::Odometer { t_ns, ticks })
                 }
@@ -1159,6 +1169,7 @@ pub fn process(
     }
     let survey = Survey::read_path(survey_path)?;
     let mut index = read_input_index(input, opts.quiet)?;
+    index.correction = opts.calibration.as_ref().map(|(_, c)| c.correction());
     if opts.aiding == Aiding::Full
         && index
             .summary
@@ -1401,6 +1412,7 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
         )?,
         check: NavCheck::new(index.check, false),
         batch: BATCH,
+        correction: None,
     };
     let mut n = 0u64;
     while let Some(m) = src.messages.next_message()? {
@@ -1497,6 +1509,7 @@ fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
         summary,
         events,
         check,
+        correction: None,
     })
 }
 
@@ -1508,6 +1521,8 @@ struct InputIndex {
     summary: Summary,
     events: Vec<Event>,
     check: CheckConfig,
+    /// `--calibration`, applied to every /imu sample as it is decoded.
+    correction: Option<crate::calib::ImuCorrection>,
 }
 
 /// One pass: read the navigation topics (forward, or in reverse over `range`),
@@ -1545,6 +1560,7 @@ where
         )?,
         check: NavCheck::new(index.check, reverse),
         batch: opts.batch.max(1),
+        correction: index.correction,
     };
     let port = g.source("read", src);
     let port = g.stage(label, port, stage);
@@ -2031,7 +2047,16 @@ fn write_output(
         "pass_time_sigma_s".to_string(),
         opts.pass_time_sigma_s.to_string(),
     );
-    meta.insert("calibration".to_string(), "none".to_string());
+    let calibration = match &opts.calibration {
+        Some((path, c)) => serde_json::json!({
+            "file": path.file_name().map(|s| s.to_string_lossy()),
+            "format": c.format,
+            "stand_run": c.stand_run,
+        })
+        .to_string(),
+        None => "none".to_string(),
+    };
+    meta.insert("calibration".to_string(), calibration);
     meta.insert("survey".to_string(), survey_path_name(input, survey));
     meta.insert("alignment".to_string(), serde_json::to_string(alignment)?);
     meta.insert("markers_used".to_string(), used_count.to_string());

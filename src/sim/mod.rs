@@ -50,7 +50,9 @@
 //!   N_arw √Δt, σ_Δv = n √Δt. Class: FOG 0.05 deg/h bias, 0.01 deg/h GM (1 h),
 //!   0.005 deg/√h, 30 ppm, 10"; accelerometers 100 µg, 20 µg GM (30 min),
 //!   20 µg/√Hz, 100 ppm, 20"; warm-up +0.3 deg/h and +100 µg on every axis,
-//!   τ = 5 min (integrated exactly).
+//!   τ = 5 min (integrated exactly). `imu_errors: large` (`--imu-errors
+//!   large`) draws from the large class of `errors::ImuErrorClass` instead,
+//!   the same draws as a stand run (`stand`) of the same seed.
 //! * Vibration (`vib`): real small body motion during the gas let-in: attitude
 //!   (z-y-x small angles applied in the body, 0.2 deg/s rms per axis) and ENU
 //!   displacement (0.3 m/s² rms per axis, ~0.1 mm), 6 sinusoids of 5-60 Hz per
@@ -83,6 +85,7 @@ pub mod errors;
 pub mod rng;
 pub mod route;
 pub mod speed;
+pub mod stand;
 pub mod vib;
 
 #[cfg(test)]
@@ -172,6 +175,9 @@ pub struct SimConfig {
     /// Multiplies every drawn IMU error and its class sigma (1: the datasheet
     /// class; 10: an IMU ten times worse, for the express diagnostics).
     pub imu_error_scale: f64,
+    /// IMU error class (errors.json names it only when not nominal).
+    #[serde(skip_serializing_if = "errors::ImuErrorClass::is_nominal")]
+    pub imu_errors: errors::ImuErrorClass,
 }
 
 impl Default for SimConfig {
@@ -200,6 +206,7 @@ impl Default for SimConfig {
             vibration_accel_rms_m_s2: 0.3,
             tool_id: "SIM-1420".to_string(),
             imu_error_scale: 1.0,
+            imu_errors: errors::ImuErrorClass::Nominal,
         }
     }
 }
@@ -519,10 +526,9 @@ impl Simulator {
 
         // IMU errors.
         let k = cfg.imu_error_scale;
-        let gyro_e =
-            TriadErrors::draw(&errors::gyro_spec(), seed, Stream::GyroConst, perfect).scaled(k);
-        let accel_e =
-            TriadErrors::draw(&errors::accel_spec(), seed, Stream::AccelConst, perfect).scaled(k);
+        let (gyro_spec, accel_spec) = (cfg.imu_errors.gyro_spec(), cfg.imu_errors.accel_spec());
+        let gyro_e = TriadErrors::draw(&gyro_spec, seed, Stream::GyroConst, perfect).scaled(k);
+        let accel_e = TriadErrors::draw(&accel_spec, seed, Stream::AccelConst, perfect).scaled(k);
         let gyro = TriadState::new(&gyro_e, seed, Stream::GyroNoise, perfect);
         let accel = TriadState::new(&accel_e, seed, Stream::AccelNoise, perfect);
 
