@@ -156,6 +156,21 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// One self-contained HTML report of a processed run: plan view, profiles against
+    /// chainage, sigmas, separation, innovations, markers, bends, events.
+    Report {
+        /// The processed run (the output of `pignav process`).
+        solution: PathBuf,
+        /// Output HTML file (never the input; an existing file only with --force).
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Replace an existing output file.
+        #[arg(long)]
+        force: bool,
+        /// No summary line on stderr.
+        #[arg(long, short)]
+        quiet: bool,
+    },
     /// Write a Foxglove layout for processed runs (map, 3-D view, height, sigma and strain
     /// plots, events log).
     Layout {
@@ -418,6 +433,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     s.bends,
                     s.outer_diameter_m,
                     s.markers,
+                    s.output.display()
+                );
+            }
+        }
+        Command::Report {
+            solution,
+            output,
+            force,
+            quiet,
+        } => {
+            let s = pignav::cmd::report::report(&solution, &output, force)?;
+            if !quiet {
+                eprintln!(
+                    "report: {:.3} km, {} markers, {} bends, {} events; {:.2} MB -> {}",
+                    s.length_m / 1000.0,
+                    s.markers,
+                    s.bends,
+                    s.events,
+                    s.bytes as f64 / 1e6,
                     s.output.display()
                 );
             }

@@ -67,20 +67,22 @@ pub struct ExportSummary {
 
 /// A survey point as the output knows it.
 #[derive(Clone, Debug, Default)]
-struct Marker {
-    id: String,
-    kind: String,
-    verdict: String,
-    reason: String,
-    used: bool,
-    distance_m: Option<f64>,
-    residual_enu_m: Option<[f64; 3]>,
+pub(crate) struct Marker {
+    pub id: String,
+    pub kind: String,
+    pub verdict: String,
+    pub reason: String,
+    pub used: bool,
+    pub distance_m: Option<f64>,
+    pub residual_enu_m: Option<[f64; 3]>,
+    /// 1-sigma of the residual, E/N/U, m.
+    pub residual_sigma_enu_m: Option<[f64; 3]>,
     /// lon, lat deg, height m.
-    position: Option<[f64; 3]>,
+    pub position: Option<[f64; 3]>,
 }
 
 /// The verdict word of a `/nav/markers` message (as on `/nav/route`).
-fn verdict_of(r: &MarkerResidual) -> String {
+pub(crate) fn verdict_of(r: &MarkerResidual) -> String {
     if r.used && r.reason.is_empty() {
         "used".into()
     } else if r.used {
@@ -112,7 +114,9 @@ fn position_at(samples: &[NavSample], t_ns: u64) -> Option<Geodetic> {
     }
 }
 
-fn read_markers(
+/// The survey points of `/nav/route` and `/nav/markers`, in the order first
+/// seen; heights of route points from `samples` (may be empty).
+pub(crate) fn read_markers(
     input: &Path,
     samples: &[NavSample],
     has: &dyn Fn(&str) -> bool,
@@ -172,6 +176,7 @@ fn read_markers(
                 let res = r.residual_enu_m.unwrap_or_default();
                 e.distance_m = Some(r.distance_m);
                 e.residual_enu_m = Some([res.x, res.y, res.z]);
+                e.residual_sigma_enu_m = r.residual_sigma_enu_m.map(|v| [v.x, v.y, v.z]);
                 // The survey point is the navigated position at the pass
                 // (interpolated in time as `process` does) plus the residual;
                 // its height is missing from /nav/route.

@@ -5,4 +5,5 @@ pub mod check_markers;
 pub mod export;
 pub mod import;
 pub mod layout;
+pub mod report;
 pub mod simulate;

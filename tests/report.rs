@@ -1,0 +1,338 @@
+//! `pignav report` through the CLI on a small simulated run processed with
+//! `--cross-validate`: the file is self-contained, has every section and
+//! plot, lists what the output MCAP holds (survey points, bends as `export`,
+//! events), refuses to overwrite, and renders in headless Chromium without a
+//! console message (the detection is checked on an injected error first).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+use common::{ok, pignav, small_run};
+use pignav::io::{read_metadata, read_summary};
+use pignav::report::html::SECTIONS;
+
+/// The small run processed once, with its report.
+fn reported() -> &'static (tempfile::TempDir, PathBuf, PathBuf) {
+    static OUT: OnceLock<(tempfile::TempDir, PathBuf, PathBuf)> = OnceLock::new();
+    OUT.get_or_init(|| {
+        let dir = small_run();
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("out.nav.mcap");
+        ok(&[
+            "process",
+            dir.join("run.mcap").to_str().unwrap(),
+            "--markers",
+            dir.join("markers.csv").to_str().unwrap(),
+            "--cross-validate",
+            "-q",
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        let html = tmp.path().join("report.html");
+        ok(&[
+            "report",
+            out.to_str().unwrap(),
+            "-o",
+            html.to_str().unwrap(),
+            "-q",
+        ]);
+        (tmp, out, html)
+    })
+}
+
+fn text() -> String {
+    std::fs::read_to_string(&reported().2).unwrap()
+}
+
+/// The values of every `attr="..."` in `html`.
+fn attr_values<'a>(html: &'a str, attr: &str) -> Vec<&'a str> {
+    let pat = format!(" {attr}=\"");
+    html.match_indices(&pat)
+        .map(|(i, _)| {
+            let v = &html[i + pat.len()..];
+            &v[..v.find('"').unwrap()]
+        })
+        .collect()
+}
+
+/// Rows of the table with id `id` (header row excluded).
+fn table_rows(html: &str, id: &str) -> Vec<String> {
+    let Some(i) = html.find(&format!("<table id=\"{id}\"")) else {
+        return vec![];
+    };
+    let t = &html[i..];
+    let t = &t[..t.find("</table>").unwrap()];
+    t.split("<tr").skip(2).map(str::to_string).collect()
+}
+
+#[test]
+fn report_is_self_contained_with_every_section() {
+    let html = text();
+    assert!(html.starts_with("<!DOCTYPE html>"));
+    // Self-contained: every link is to an anchor of the page, nothing is
+    // loaded (no src at all, no script, no stylesheet link, no url() but
+    // the SVG clip paths' local references).
+    assert!(attr_values(&html, "src").is_empty());
+    for h in attr_values(&html, "href") {
+        assert!(h.starts_with('#'), "external href {h}");
+    }
+    assert!(!html.contains("<script") && !html.contains("<link") && !html.contains("@import"));
+    for u in html.match_indices("url(").map(|(i, _)| &html[i..i + 6]) {
+        assert_eq!(u, "url(#p", "only local clip-path references");
+    }
+    for (id, heading) in SECTIONS {
+        assert!(
+            html.contains(&format!("<section id=\"{id}\"><h2>{heading}</h2>")),
+            "section {id}"
+        );
+    }
+    for plot in [
+        "plot-plan",
+        "plot-elevation",
+        "plot-speed",
+        "plot-sigma-position",
+        "plot-sigma-attitude",
+        "plot-separation-position",
+        "plot-separation-normalized",
+    ] {
+        assert!(html.contains(&format!("<svg id=\"{plot}\"")), "plot {plot}");
+    }
+    // Units on the axes.
+    for label in [
+        "chainage (km)",
+        "ellipsoidal height (m)",
+        "speed (m/s)",
+        "position 1-sigma (m)",
+        "attitude 1-sigma (deg)",
+        "separation (m)",
+        "east of the launch point (m)",
+    ] {
+        assert!(html.contains(label), "axis label {label}");
+    }
+    // The innovations plot exists exactly when the channel does.
+    let summary = read_summary(&reported().1).unwrap();
+    if summary.channels_on("/nav/innovations").next().is_some() {
+        assert!(html.contains("<svg id=\"plot-innovations\""));
+    } else {
+        assert!(html.contains("/nav/innovations not recorded"));
+    }
+}
+
+#[test]
+fn report_lists_what_the_output_holds() {
+    let (_, out, _) = reported();
+    let html = text();
+    let summary = read_summary(out).unwrap();
+    let count = |t: &str| summary.message_count_by_topic.get(t).copied().unwrap_or(0);
+    // One row per survey point (contract: /nav/markers has one message per marker).
+    let survey_rows = std::fs::read_to_string(small_run().join("markers.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .count();
+    assert_eq!(table_rows(&html, "table-markers").len(), survey_rows);
+    assert_eq!(
+        table_rows(&html, "table-crossval").len() as u64,
+        count("/nav/crossval")
+    );
+    assert!(count("/nav/crossval") > 0);
+    assert_eq!(
+        table_rows(&html, "table-events").len() as u64,
+        count("/nav/events")
+    );
+    // The bend list is export's (same detection), row for row.
+    let tmp = tempfile::tempdir().unwrap();
+    let csv = tmp.path().join("bends.csv");
+    ok(&[
+        "export",
+        out.to_str().unwrap(),
+        "--format",
+        "bends",
+        "-o",
+        csv.to_str().unwrap(),
+        "-q",
+    ]);
+    let bends: Vec<Vec<String>> = std::fs::read_to_string(&csv)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    let rows = table_rows(&html, "table-bends");
+    assert_eq!(rows.len(), bends.len());
+    assert!(!bends.is_empty(), "the simulated route has bends");
+    for (row, b) in rows.iter().zip(&bends) {
+        let cells: Vec<&str> = row
+            .split("<td")
+            .skip(1)
+            .map(|c| {
+                let c = &c[c.find('>').unwrap() + 1..];
+                &c[..c.find("</td>").unwrap()]
+            })
+            .collect();
+        // start_m to the report's 0.1 m; the kind word exactly.
+        let start: f64 = b[0].parse().unwrap();
+        assert!(
+            (cells[0].parse::<f64>().unwrap() - start).abs() <= 0.05 + 1e-9,
+            "{row}"
+        );
+        assert_eq!(cells[8], b[8], "{row}");
+    }
+    // The alignment of the processing record is shown key by key.
+    let meta = read_metadata(out, "pignav.processing").unwrap().unwrap();
+    let alignment: serde_json::Value = serde_json::from_str(&meta["alignment"]).unwrap();
+    for key in alignment.as_object().unwrap().keys() {
+        assert!(
+            html.contains(&format!("<tr><td>{key}")),
+            "alignment key {key}"
+        );
+    }
+    // Route length: the last /nav/smoothed chainage, printed to the metre.
+    let last = pignav::io::IndexedMessages::open(
+        out,
+        &["/nav/smoothed"],
+        None,
+        pignav::io::Order::Reverse,
+    )
+    .unwrap()
+    .next()
+    .unwrap()
+    .unwrap()
+    .decode::<pignav::msg::NavState>()
+    .unwrap();
+    assert!(
+        html.contains(&format!("{:.3} km", last.distance_m / 1000.0)),
+        "length {}",
+        last.distance_m
+    );
+}
+
+#[test]
+fn report_refuses_to_overwrite_and_rejects_raw_runs() {
+    let (tmp, out, html) = reported();
+    let before = std::fs::read(html).unwrap();
+    let o = pignav(&[
+        "report",
+        out.to_str().unwrap(),
+        "-o",
+        html.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    assert_eq!(std::fs::read(html).unwrap(), before);
+    // A raw run has no solution: exit 1 naming the file and the topic.
+    let raw = small_run().join("run.mcap");
+    let target = tmp.path().join("raw.html");
+    let o = pignav(&[
+        "report",
+        raw.to_str().unwrap(),
+        "-o",
+        target.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("run.mcap") && err.contains("/nav/smoothed"),
+        "{err}"
+    );
+    assert!(!target.exists());
+    // Never over the input.
+    let o = pignav(&[
+        "report",
+        out.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--force",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    // Deterministic: the same input gives the same bytes.
+    let again = tmp.path().join("again.html");
+    ok(&[
+        "report",
+        out.to_str().unwrap(),
+        "-o",
+        again.to_str().unwrap(),
+        "-q",
+    ]);
+    assert_eq!(std::fs::read(&again).unwrap(), before);
+}
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+
+/// Loads `page` in headless Chromium, writes a screenshot, returns the
+/// console lines of its log (Chromium prints each console message, errors
+/// and uncaught exceptions included, as `...:CONSOLE...] "text", source: ...`).
+fn chromium_console(page: &Path, screenshot: &Path) -> Vec<String> {
+    let profile = tempfile::tempdir().unwrap();
+    let o = Command::new(CHROMIUM)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--enable-logging=stderr",
+            "--v=0",
+            "--window-size=1050,3000",
+        ])
+        .arg(format!("--user-data-dir={}", profile.path().display()))
+        .arg(format!("--screenshot={}", screenshot.display()))
+        .arg(format!("file://{}", page.display()))
+        .output()
+        .expect("chromium runs");
+    assert!(
+        o.status.success(),
+        "chromium failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stderr)
+        .lines()
+        .filter(|l| l.contains(":CONSOLE"))
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn report_renders_in_headless_chromium_without_console_errors() {
+    if !Path::new(CHROMIUM).exists() {
+        if std::env::var_os("PIGNAV_REQUIRE_CHROMIUM").is_some() {
+            panic!(
+                "{CHROMIUM} is missing but PIGNAV_REQUIRE_CHROMIUM is set (apt-get install chromium)"
+            );
+        }
+        eprintln!("\n*** SKIPPED: {CHROMIUM} not installed; the report was not rendered ***\n");
+        return;
+    }
+    let (tmp, _, html) = reported();
+    // The detection first: a copy with an injected error must be caught.
+    let bad = tmp.path().join("bad.html");
+    let injected = text().replace(
+        "</body>",
+        "<script>console.error('injected error'); noSuchFunction();</script></body>",
+    );
+    std::fs::write(&bad, injected).unwrap();
+    let caught = chromium_console(&bad, &tmp.path().join("bad.png"));
+    assert!(
+        caught.iter().any(|l| l.contains("injected error"))
+            && caught.iter().any(|l| l.contains("noSuchFunction")),
+        "the console detection missed an injected error: {caught:?}"
+    );
+    // The report itself: no console line at all.
+    let png = tmp.path().join("report.png");
+    let console = chromium_console(html, &png);
+    assert!(console.is_empty(), "console messages: {console:?}");
+    let shot = std::fs::read(&png).unwrap();
+    assert_eq!(&shot[..8], b"\x89PNG\r\n\x1a\n");
+    // A blank 1050×3000 page compresses to a few kB; the plots make it far larger.
+    assert!(shot.len() > 50_000, "screenshot of {} bytes", shot.len());
+    if let Some(dir) = std::env::var_os("PIGNAV_REPORT_SCREENSHOT_DIR") {
+        std::fs::copy(&png, Path::new(&dir).join("report.png")).unwrap();
+    }
+}
