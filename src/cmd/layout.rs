@@ -2,7 +2,9 @@
 //! Map (`/nav/fix`, `/nav/route`), a 3-D view following the tool (`/nav/pose`
 //! in `launch_enu`, frame `pig` from `/tf`), plots of height, position sigmas
 //! and bending strain against time, the forward/backward separation in sigmas
-//! (`/nav/separation`), and the log of `/nav/events`.
+//! (`/nav/separation`), the innovation consistency (NIS over its expected
+//! value per measurement type, forward filter, `/nav/innovations`), and the
+//! log of `/nav/events`.
 
 use std::path::Path;
 
@@ -25,6 +27,15 @@ fn plot(title: &str, paths: Vec<Value>) -> Value {
         "xAxisVal": "timestamp",
     })
 }
+
+/// The measurement types of `pignav.v1.InnovationWindow.measurement`.
+pub const INNOVATION_TYPES: [&str; 5] = [
+    "odometer_velocity",
+    "odometer_position",
+    "non_holonomic",
+    "zero_velocity",
+    "marker",
+];
 
 /// The layout (Foxglove's layout JSON: `configById`, `layout` split tree).
 pub fn layout_json() -> Value {
@@ -74,6 +85,11 @@ pub fn layout_json() -> Value {
                 path("/nav/separation.position_normalized.y", "north"),
                 path("/nav/separation.position_normalized.z", "up"),
             ]),
+            "Plot!innovations": plot("Innovation NIS / expected (forward filter; 1 = consistent)",
+                INNOVATION_TYPES.iter().map(|m| path(
+                    &format!("/nav/innovations{{measurement==\"{m}\"}}{{pass==\"forward\"}}.ratio"),
+                    m,
+                )).collect()),
             "RosOut!events": {"topicToRender": "/nav/events", "minLogLevel": 1, "searchTerms": []},
         },
         "globalVariables": {},
@@ -98,7 +114,11 @@ pub fn layout_json() -> Value {
                     "first": {
                         "direction": "column",
                         "first": "Plot!strain",
-                        "second": "Plot!separation",
+                        "second": {
+                            "direction": "column",
+                            "first": "Plot!separation",
+                            "second": "Plot!innovations",
+                        },
                     },
                     "second": "RosOut!events",
                 },
