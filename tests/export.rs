@@ -681,6 +681,12 @@ fn layout_reads_only_channels_of_the_processed_fixture() {
     assert!(topics.len() >= 8);
     for (topic, field) in &topics {
         let schema = schema_of(topic);
+        // Every panel has data to show (a channel without messages would
+        // leave it empty).
+        if summary.channels_on(topic).next().is_some() {
+            let n = summary.message_count_by_topic.get(topic).copied();
+            assert!(n.unwrap_or(0) > 0, "{topic} has no messages");
+        }
         let want = match topic.as_str() {
             "/nav/fix" => "foxglove.LocationFix",
             "/nav/route" => "foxglove.GeoJSON",
