@@ -336,3 +336,106 @@ fn report_renders_in_headless_chromium_without_console_errors() {
         std::fs::copy(&png, Path::new(&dir).join("report.png")).unwrap();
     }
 }
+
+/// With `/nav/innovations` in the file (added here to the processed run
+/// unless `process` already wrote it), the innovation plot has one series per
+/// measurement type and pass, one step per window, and the page renders.
+#[test]
+fn innovation_windows_are_plotted_per_measurement_type() {
+    use pignav::io::{McapWriter, copy_all};
+    use pignav::msg::InnovationWindow;
+    let (tmp, out, _) = reported();
+    let summary = read_summary(out).unwrap();
+    let with = tmp.path().join("with-innovations.mcap");
+    let mut expected: Vec<(String, usize)> = Vec::new();
+    if summary.channels_on("/nav/innovations").next().is_some() {
+        std::fs::copy(out, &with).unwrap();
+        for m in pignav::io::IndexedMessages::open(
+            out,
+            &["/nav/innovations"],
+            None,
+            pignav::io::Order::Forward,
+        )
+        .unwrap()
+        {
+            let w: InnovationWindow = m.unwrap().decode().unwrap();
+            let name = format!("{} ({})", w.measurement, w.pass);
+            match expected.iter_mut().find(|e| e.0 == name) {
+                Some(e) => e.1 += 1,
+                None => expected.push((name, 1)),
+            }
+        }
+    } else {
+        let mut w = McapWriter::create(&with).unwrap();
+        copy_all(out, &mut w).unwrap();
+        let ch = w.channel::<InnovationWindow>("/nav/innovations").unwrap();
+        let t0 = summary.message_start_time_ns;
+        for pass in ["forward", "backward"] {
+            for meas in ["odometer_velocity", "non_holonomic", "marker"] {
+                for k in 0..10u64 {
+                    let ratio = if meas == "marker" && k == 5 {
+                        25.0
+                    } else {
+                        0.9 + 0.02 * k as f64
+                    };
+                    w.write(
+                        &ch,
+                        t0 + (k + 1) * 30_000_000_000,
+                        &InnovationWindow {
+                            timestamp_ns: t0 + (k + 1) * 30_000_000_000,
+                            pass: pass.into(),
+                            measurement: meas.into(),
+                            start_distance_m: k as f64 * 100.0,
+                            end_distance_m: (k + 1) as f64 * 100.0,
+                            count: 300,
+                            nis_sum: 300.0 * ratio,
+                            expected: 300.0,
+                            ratio,
+                        },
+                    )
+                    .unwrap();
+                }
+                expected.push((format!("{meas} ({pass})"), 10));
+            }
+        }
+        w.finish().unwrap();
+    }
+    let html_path = tmp.path().join("with-innovations.html");
+    ok(&[
+        "report",
+        with.to_str().unwrap(),
+        "-o",
+        html_path.to_str().unwrap(),
+        "-q",
+    ]);
+    let html = std::fs::read_to_string(&html_path).unwrap();
+    assert!(!html.contains("/nav/innovations not recorded"));
+    let i = html
+        .find("<svg id=\"plot-innovations\"")
+        .expect("the innovation plot");
+    let svg = &html[i..i + html[i..].find("</svg>").unwrap()];
+    assert!(svg.contains("NIS / expected"));
+    // One step path per series, one segment per window; every series in the legend.
+    let paths: Vec<&str> = svg
+        .match_indices("<path ")
+        .map(|(j, _)| &svg[j..j + svg[j..].find("/>").unwrap()])
+        .collect();
+    assert_eq!(paths.len(), expected.len());
+    let mut segments: Vec<usize> = paths.iter().map(|p| p.matches('M').count()).collect();
+    let mut want: Vec<usize> = expected.iter().map(|e| e.1).collect();
+    segments.sort();
+    want.sort();
+    assert_eq!(segments, want);
+    for (name, _) in &expected {
+        assert!(svg.contains(&format!(">{name}</text>")), "legend {name}");
+    }
+    if Path::new(CHROMIUM).exists() {
+        let png = tmp.path().join("innovations.png");
+        let console = chromium_console(&html_path, &png);
+        assert!(console.is_empty(), "console messages: {console:?}");
+        if let Some(dir) = std::env::var_os("PIGNAV_REPORT_SCREENSHOT_DIR") {
+            std::fs::copy(&png, Path::new(&dir).join("innovations.png")).unwrap();
+            std::fs::copy(&html_path, Path::new(&dir).join("innovations.html")).unwrap();
+        }
+    }
+}

@@ -182,12 +182,29 @@ fn padded(lo: f64, hi: f64, log: bool) -> (f64, f64) {
 const LOG_FLOOR: f64 = 1e-3;
 
 fn svg(p: &Plot) -> String {
+    // Legend entries along the top, wrapped into rows: (x, row, index; the
+    // index past the series is the shaded-stretch entry).
+    let mut legend: Vec<(f64, usize, usize)> = Vec::new();
+    let (mut lx, mut row) = (MARGIN_L, 0usize);
+    let n_items = p.series.len() + usize::from(!p.bands.is_empty());
+    for i in 0..n_items {
+        let chars = p.series.get(i).map_or(44, |s| s.name.chars().count());
+        let w = 30.0 + 7.0 * chars as f64;
+        if lx + w > WIDTH_PX - MARGIN_R && lx > MARGIN_L {
+            lx = MARGIN_L;
+            row += 1;
+        }
+        legend.push((lx, row, i));
+        lx += w;
+    }
+    let extra = 18.0 * row as f64;
+    let mt = MARGIN_T + extra;
     let h_px = if p.height_px > 0.0 {
         p.height_px
     } else {
         280.0
-    };
-    let (pw, ph) = (WIDTH_PX - MARGIN_L - MARGIN_R, h_px - MARGIN_T - MARGIN_B);
+    } + extra;
+    let (pw, ph) = (WIDTH_PX - MARGIN_L - MARGIN_R, h_px - mt - MARGIN_B);
     let ty = |y: f64| if p.log_y { y.max(LOG_FLOOR).log10() } else { y };
     // Data ranges (the reference lines count in y only).
     let mut pts: Vec<(f64, f64)> = Vec::new();
@@ -246,7 +263,7 @@ fn svg(p: &Plot) -> String {
         }
     }
     let px = |x: f64| MARGIN_L + (x - xa) / (xb - xa) * pw;
-    let py = |y: f64| MARGIN_T + ph - (ty(y) - ya) / (yb - ya) * ph;
+    let py = |y: f64| mt + ph - (ty(y) - ya) / (yb - ya) * ph;
     let mut o = String::new();
     let _ = write!(
         o,
@@ -255,12 +272,12 @@ fn svg(p: &Plot) -> String {
     );
     let _ = write!(
         o,
-        "<defs><clipPath id=\"{}-clip\"><rect x=\"{MARGIN_L}\" y=\"{MARGIN_T}\" width=\"{pw}\" height=\"{ph}\"/></clipPath></defs>",
+        "<defs><clipPath id=\"{}-clip\"><rect x=\"{MARGIN_L}\" y=\"{mt}\" width=\"{pw}\" height=\"{ph}\"/></clipPath></defs>",
         escape(&p.id)
     );
     let _ = write!(
         o,
-        "<rect x=\"{MARGIN_L}\" y=\"{MARGIN_T}\" width=\"{pw}\" height=\"{ph}\" fill=\"#fff\" stroke=\"#888\"/>"
+        "<rect x=\"{MARGIN_L}\" y=\"{mt}\" width=\"{pw}\" height=\"{ph}\" fill=\"#fff\" stroke=\"#888\"/>"
     );
     // Highlighted stretches under everything.
     for (a, b, tip) in &p.bands {
@@ -270,7 +287,7 @@ fn svg(p: &Plot) -> String {
         }
         let _ = write!(
             o,
-            "<rect class=\"worst\" x=\"{:.1}\" y=\"{MARGIN_T}\" width=\"{:.1}\" height=\"{ph}\" fill=\"{HIGHLIGHT}\" fill-opacity=\"0.35\"><title>{}</title></rect>",
+            "<rect class=\"worst\" x=\"{:.1}\" y=\"{mt}\" width=\"{:.1}\" height=\"{ph}\" fill=\"{HIGHLIGHT}\" fill-opacity=\"0.35\"><title>{}</title></rect>",
             l,
             (r - l).max(2.0),
             escape(tip)
@@ -282,9 +299,9 @@ fn svg(p: &Plot) -> String {
         let xp = px(x);
         let _ = write!(
             o,
-            "<line x1=\"{xp:.1}\" y1=\"{MARGIN_T}\" x2=\"{xp:.1}\" y2=\"{:.1}\" stroke=\"#eee\"/><text x=\"{xp:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-            MARGIN_T + ph,
-            MARGIN_T + ph + 15.0,
+            "<line x1=\"{xp:.1}\" y1=\"{mt}\" x2=\"{xp:.1}\" y2=\"{:.1}\" stroke=\"#eee\"/><text x=\"{xp:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
+            mt + ph,
+            mt + ph + 15.0,
             tick_label(x, xs)
         );
     }
@@ -297,7 +314,7 @@ fn svg(p: &Plot) -> String {
         ticks(ya, yb, 5.0)
     };
     for y in yt {
-        let yp = MARGIN_T + ph - (y - ya) / (yb - ya) * ph;
+        let yp = mt + ph - (y - ya) / (yb - ya) * ph;
         let label = if p.log_y {
             let v = 10f64.powf(y);
             if y >= 0.0 {
@@ -326,7 +343,7 @@ fn svg(p: &Plot) -> String {
     let _ = write!(
         o,
         "<text transform=\"translate(16 {:.1}) rotate(-90)\" text-anchor=\"middle\">{}</text>",
-        MARGIN_T + 0.5 * ph,
+        mt + 0.5 * ph,
         escape(&p.y_label)
     );
     let _ = write!(o, "<g clip-path=\"url(#{}-clip)\">", escape(&p.id));
@@ -390,30 +407,36 @@ fn svg(p: &Plot) -> String {
         }
     }
     o.push_str("</g>");
-    // Legend along the top.
-    let mut lx = MARGIN_L;
-    for s in &p.series {
-        let dash = if s.dashed {
-            " stroke-dasharray=\"5 3\""
-        } else {
-            ""
-        };
-        let _ = write!(
-            o,
-            "<line x1=\"{lx:.1}\" y1=\"14\" x2=\"{:.1}\" y2=\"14\" stroke=\"{}\" stroke-width=\"3\"{dash}/><text x=\"{:.1}\" y=\"18\">{}</text>",
-            lx + 18.0,
-            s.colour,
-            lx + 22.0,
-            escape(&s.name)
-        );
-        lx += 30.0 + 7.0 * s.name.chars().count() as f64;
-    }
-    if !p.bands.is_empty() {
-        let _ = write!(
-            o,
-            "<rect x=\"{lx:.1}\" y=\"7\" width=\"18\" height=\"12\" fill=\"{HIGHLIGHT}\" fill-opacity=\"0.35\"/><text x=\"{:.1}\" y=\"18\">worst stretches (separation beyond 3 sigma)</text>",
-            lx + 22.0
-        );
+    // Legend.
+    for &(lx, row, i) in &legend {
+        let y = 14.0 + 18.0 * row as f64;
+        match p.series.get(i) {
+            Some(s) => {
+                let dash = if s.dashed {
+                    " stroke-dasharray=\"5 3\""
+                } else {
+                    ""
+                };
+                let _ = write!(
+                    o,
+                    "<line x1=\"{lx:.1}\" y1=\"{y:.1}\" x2=\"{:.1}\" y2=\"{y:.1}\" stroke=\"{}\" stroke-width=\"3\"{dash}/><text x=\"{:.1}\" y=\"{:.1}\">{}</text>",
+                    lx + 18.0,
+                    s.colour,
+                    lx + 22.0,
+                    y + 4.0,
+                    escape(&s.name)
+                );
+            }
+            None => {
+                let _ = write!(
+                    o,
+                    "<rect x=\"{lx:.1}\" y=\"{:.1}\" width=\"18\" height=\"12\" fill=\"{HIGHLIGHT}\" fill-opacity=\"0.35\"/><text x=\"{:.1}\" y=\"{:.1}\">worst stretches (separation beyond 3 sigma)</text>",
+                    y - 7.0,
+                    lx + 22.0,
+                    y + 4.0
+                );
+            }
+        }
     }
     o.push_str("</svg>");
     o
@@ -489,7 +512,28 @@ fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) {
         }
         Value::Array(a) => out.push((prefix.to_string(), format!("[{}]", scalars(a)))),
         Value::String(s) => out.push((prefix.to_string(), s.clone())),
+        Value::Number(n) => out.push((prefix.to_string(), number(n))),
         _ => out.push((prefix.to_string(), v.to_string())),
+    }
+}
+
+/// A JSON number for reading: integers as they are, other values to 7
+/// significant digits (the processing record section keeps the full text).
+fn number(n: &serde_json::Number) -> String {
+    match (n.as_i64(), n.as_u64(), n.as_f64()) {
+        (Some(i), _, _) => i.to_string(),
+        (_, Some(u), _) => u.to_string(),
+        (_, _, Some(x)) if x == 0.0 || !x.is_finite() => x.to_string(),
+        (_, _, Some(x)) => {
+            let decimals = (6 - x.abs().log10().floor() as i32).clamp(0, 15) as usize;
+            let s = format!("{x:.decimals$}");
+            if s.contains('.') {
+                s.trim_end_matches('0').trim_end_matches('.').to_string()
+            } else {
+                s
+            }
+        }
+        _ => n.to_string(),
     }
 }
 
@@ -497,6 +541,7 @@ fn scalars(a: &[Value]) -> String {
     a.iter()
         .map(|x| match x {
             Value::String(s) => s.clone(),
+            Value::Number(n) => number(n),
             _ => x.to_string(),
         })
         .collect::<Vec<_>>()
@@ -583,10 +628,10 @@ fn level_name(l: i32) -> &'static str {
     }
 }
 
-const STYLE: &str = "body{font-family:sans-serif;margin:1.5em;max-width:1000px;color:#222}\
+const STYLE: &str = "body{font-family:sans-serif;margin:1.5em;max-width:960px;color:#222}\
 h1{font-size:1.5em}h2{font-size:1.2em;border-bottom:1px solid #ccc;margin-top:1.8em}\
 table{border-collapse:collapse;font-size:13px;margin:.5em 0}td,th{border:1px solid #ccc;padding:2px 6px;text-align:left;vertical-align:top}\
-th{background:#f3f3f3}td.n{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}\
+th{background:#f3f3f3}table.kv{max-width:100%}table.kv td{overflow-wrap:anywhere}td.n{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}\
 .dot{display:inline-block;width:10px;height:10px;border-radius:5px;margin-right:4px;border:1px solid #555}\
 .none{color:#777;font-style:italic}.warn{color:#b00}.lvl3{background:#fff7e0}.lvl4,.lvl5{background:#fde0e0}\
 nav a{margin-right:.8em}svg{display:block;margin:.4em 0;max-width:100%;height:auto}";
@@ -1006,7 +1051,7 @@ mod tests {
         assert_eq!(m["a"], "1");
         assert_eq!(m["b.c"], "x");
         assert_eq!(m["b.d"], "[1, 2]");
-        assert_eq!(m["w[0]"], "10.0, 20.0, 3.5");
+        assert_eq!(m["w[0]"], "10, 20, 3.5");
         assert_eq!(m["o[0].k"], "true");
     }
 
@@ -1085,6 +1130,17 @@ mod tests {
         assert!(html.contains("/nav/innovations not recorded"));
         assert!(html.contains("/nav/separation not recorded"));
         assert!(!html.contains("plot-innovations"));
+    }
+
+    #[test]
+    fn numbers_read_to_seven_digits() {
+        let n = |t: &str| number(&serde_json::from_str(t).unwrap());
+        assert_eq!(n("599.4300000000001"), "599.43");
+        assert_eq!(n("0.4891705920280821"), "0.4891706");
+        assert_eq!(n("1.488304054344105e-7"), "0.0000001488304");
+        assert_eq!(n("891420000000"), "891420000000");
+        assert_eq!(n("-76.07783759873924"), "-76.07784");
+        assert_eq!(n("0.0"), "0");
     }
 
     #[test]
