@@ -369,7 +369,8 @@ fn svg(p: &Plot) -> String {
                     "<polyline fill=\"none\" stroke=\"{}\" stroke-width=\"1.3\"{dash} points=\"",
                     s.colour
                 );
-                for &(x, y) in v {
+                // A non-finite coordinate would make the attribute invalid.
+                for &(x, y) in v.iter().filter(|p| p.0.is_finite() && p.1.is_finite()) {
                     let _ = write!(o, "{:.1},{:.1} ", px(x), py(y));
                 }
                 o.push_str("\"/>");
@@ -392,7 +393,7 @@ fn svg(p: &Plot) -> String {
                 o.push_str("\"/>");
             }
             Shape::Dots(v) => {
-                for (x, y, tip) in v {
+                for (x, y, tip) in v.iter().filter(|p| p.0.is_finite() && p.1.is_finite()) {
                     let _ = write!(
                         o,
                         "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"4\" fill=\"{}\" stroke=\"#000\" stroke-width=\"0.6\"><title>{}</title></circle>",
@@ -1141,6 +1142,30 @@ mod tests {
         assert_eq!(n("891420000000"), "891420000000");
         assert_eq!(n("-76.07783759873924"), "-76.07784");
         assert_eq!(n("0.0"), "0");
+    }
+
+    /// A NaN in the data (a damaged solution) must not reach an SVG attribute.
+    #[test]
+    fn non_finite_points_are_left_out() {
+        let d = ReportData {
+            length_m: 10.0,
+            plan_en_m: vec![[0.0, 0.0], [f64::NAN, 1.0], [2.0, 2.0]],
+            markers: vec![MarkerRow {
+                id: "M1".into(),
+                verdict: "used".into(),
+                plan_en_m: Some([f64::INFINITY, 0.0]),
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        let html = render(&d);
+        // Rust writes them as "NaN" and "inf".
+        let bad = ["NaN", "inf,", ",inf", "\"inf", "\"-inf"];
+        assert!(
+            !bad.iter().any(|b| html.contains(b)),
+            "non-finite coordinate written"
+        );
+        assert!(html.contains("<svg id=\"plot-plan\""));
     }
 
     #[test]
