@@ -127,6 +127,8 @@ struct Plot {
     log_y: bool,
     equal_aspect: bool,
     height_px: f64,
+    /// The x extent to show (default: the data's).
+    x_range: Option<(f64, f64)>,
 }
 
 const WIDTH_PX: f64 = 960.0;
@@ -178,7 +180,7 @@ fn padded(lo: f64, hi: f64, log: bool) -> (f64, f64) {
     }
 }
 
-/// Floor of the log axis: values at or below 0 are drawn here.
+/// Floor of a log axis without positive values.
 const LOG_FLOOR: f64 = 1e-3;
 
 fn svg(p: &Plot) -> String {
@@ -205,7 +207,6 @@ fn svg(p: &Plot) -> String {
         280.0
     } + extra;
     let (pw, ph) = (WIDTH_PX - MARGIN_L - MARGIN_R, h_px - mt - MARGIN_B);
-    let ty = |y: f64| if p.log_y { y.max(LOG_FLOOR).log10() } else { y };
     // Data ranges (the reference lines count in y only).
     let mut pts: Vec<(f64, f64)> = Vec::new();
     for s in &p.series {
@@ -224,14 +225,22 @@ fn svg(p: &Plot) -> String {
         f64::INFINITY,
         f64::NEG_INFINITY,
     );
+    // Smallest positive value: the floor of a log axis (values at or below
+    // 0 are drawn on it).
+    let mut floor = f64::INFINITY;
     for (x, y) in pts {
         if x.is_finite() && y.is_finite() {
             x0 = x0.min(x);
             x1 = x1.max(x);
             y0 = y0.min(y);
             y1 = y1.max(y);
+            if y > 0.0 {
+                floor = floor.min(y);
+            }
         }
     }
+    let floor = if floor.is_finite() { floor } else { LOG_FLOOR };
+    let ty = |y: f64| if p.log_y { y.max(floor).log10() } else { y };
     if x0.is_finite() {
         for (y, _) in &p.hlines {
             y0 = y0.min(*y);
@@ -241,9 +250,12 @@ fn svg(p: &Plot) -> String {
     if !x0.is_finite() {
         return "<p class=\"none\">no data</p>".into();
     }
+    if let Some((a, b)) = p.x_range {
+        (x0, x1) = (a, b);
+    }
     let (mut xa, mut xb) = padded(x0, x1, false);
     let (ly0, ly1) = if p.log_y {
-        (y0.max(LOG_FLOOR), y1.max(LOG_FLOOR))
+        (y0.max(floor), y1.max(floor))
     } else {
         (y0, y1)
     };
@@ -456,11 +468,14 @@ fn line(name: &str, colour: &str, e: &Envelope) -> Series {
     }
 }
 
+/// A plot against chainage over the whole route, 0 to `length_km`, so all
+/// such plots share their x axis.
 fn distance_plot(
     id: &str,
     y_label: &str,
     series: Vec<Series>,
     bands: &[(f64, f64, String)],
+    length_km: f64,
 ) -> Plot {
     Plot {
         id: id.into(),
@@ -468,6 +483,7 @@ fn distance_plot(
         y_label: y_label.into(),
         series,
         bands: bands.to_vec(),
+        x_range: (length_km > 0.0).then_some((0.0, length_km)),
         ..Default::default()
     }
 }
@@ -675,6 +691,7 @@ pub fn render(d: &ReportData) -> String {
             )
         })
         .collect();
+    let len_km = d.length_m / 1000.0;
     let meta = d.processing.as_ref();
     let get = |k: &str| meta.and_then(|m| m.get(k));
     let mut o = String::with_capacity(1 << 20);
@@ -806,6 +823,7 @@ pub fn render(d: &ReportData) -> String {
         "ellipsoidal height (m)",
         vec![line("height", COLOURS[0], &d.height_m)],
         &[],
+        len_km,
     )));
     o.push_str("</section>\n");
     section(&mut o, "speed");
@@ -814,6 +832,7 @@ pub fn render(d: &ReportData) -> String {
         "speed (m/s)",
         vec![line("speed |v|", COLOURS[0], &d.speed_m_s)],
         &[],
+        len_km,
     )));
     o.push_str("</section>\n");
     section(&mut o, "sigmas");
@@ -825,6 +844,7 @@ pub fn render(d: &ReportData) -> String {
             line("vertical", COLOURS[1], &d.sigma_v_m),
         ],
         &bands,
+        len_km,
     )));
     o.push_str(&svg(&distance_plot(
         "plot-sigma-attitude",
@@ -835,6 +855,7 @@ pub fn render(d: &ReportData) -> String {
             line("roll", COLOURS[2], &d.sigma_att_deg[2]),
         ],
         &bands,
+        len_km,
     )));
     o.push_str("</section>\n");
 
@@ -851,12 +872,14 @@ pub fn render(d: &ReportData) -> String {
             "separation (m)",
             mk(&d.sep_pos_m),
             &bands,
+            len_km,
         )));
         let mut p = distance_plot(
             "plot-separation-normalized",
             "separation / combined sigma (1)",
             mk(&d.sep_norm),
             &bands,
+            len_km,
         );
         p.hlines = vec![(3.0, "+3 sigma".into()), (-3.0, "-3 sigma".into())];
         o.push_str(&svg(&p));
@@ -896,6 +919,7 @@ pub fn render(d: &ReportData) -> String {
             "NIS / expected (1, log scale)",
             series,
             &bands,
+            len_km,
         );
         p.log_y = true;
         p.height_px = 340.0;
