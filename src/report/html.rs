@@ -678,17 +678,14 @@ pub fn render(d: &ReportData) -> String {
         .iter()
         .map(|&(a, b, peak)| {
             // A stretch of one epoch still shows: at least 0.1 % of the run wide.
+            let tip = format!("{a:.0}–{b:.0} m: peak {peak:.1} sigma");
             let pad = (0.0005 * d.length_m).max(0.5);
             let (a, b) = if b - a < 2.0 * pad {
                 (0.5 * (a + b) - pad, 0.5 * (a + b) + pad)
             } else {
                 (a, b)
             };
-            (
-                a / 1000.0,
-                b / 1000.0,
-                format!("{:.0}–{:.0} m: peak {:.1} sigma", a.max(0.0), b, peak),
-            )
+            (a / 1000.0, b / 1000.0, tip)
         })
         .collect();
     let len_km = d.length_m / 1000.0;
