@@ -261,14 +261,19 @@ fn report_refuses_to_overwrite_and_rejects_raw_runs() {
     assert_eq!(std::fs::read(&again).unwrap(), before);
 }
 
-const CHROMIUM: &str = "/usr/bin/chromium";
+/// Debian's chromium (`PIGNAV_CHROMIUM` overrides the path).
+fn chromium() -> PathBuf {
+    std::env::var_os("PIGNAV_CHROMIUM")
+        .map_or_else(|| PathBuf::from("/usr/bin/chromium"), PathBuf::from)
+}
 
 /// Loads `page` in headless Chromium, writes a screenshot, returns the
 /// console lines of its log (Chromium prints each console message, errors
 /// and uncaught exceptions included, as `...:CONSOLE...] "text", source: ...`).
 fn chromium_console(page: &Path, screenshot: &Path) -> Vec<String> {
     let profile = tempfile::tempdir().unwrap();
-    let o = Command::new(CHROMIUM)
+    let log = profile.path().join("stderr.log");
+    let mut child = Command::new(chromium())
         .args([
             "--headless",
             "--no-sandbox",
@@ -285,14 +290,29 @@ fn chromium_console(page: &Path, screenshot: &Path) -> Vec<String> {
         .arg(format!("--user-data-dir={}", profile.path().display()))
         .arg(format!("--screenshot={}", screenshot.display()))
         .arg(format!("file://{}", page.display()))
-        .output()
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
         .expect("chromium runs");
-    assert!(
-        o.status.success(),
-        "chromium failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stderr)
+    // A page this size loads in about a second; two minutes means a hang.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!(
+                "chromium did not finish loading {} in 120 s",
+                page.display()
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let stderr = std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(status.success(), "chromium failed: {stderr}");
+    stderr
         .lines()
         .filter(|l| l.contains(":CONSOLE"))
         .map(str::to_string)
@@ -301,13 +321,18 @@ fn chromium_console(page: &Path, screenshot: &Path) -> Vec<String> {
 
 #[test]
 fn report_renders_in_headless_chromium_without_console_errors() {
-    if !Path::new(CHROMIUM).exists() {
+    let chromium = chromium();
+    if !chromium.exists() {
         if std::env::var_os("PIGNAV_REQUIRE_CHROMIUM").is_some() {
             panic!(
-                "{CHROMIUM} is missing but PIGNAV_REQUIRE_CHROMIUM is set (apt-get install chromium)"
+                "{} is missing but PIGNAV_REQUIRE_CHROMIUM is set (apt-get install chromium)",
+                chromium.display()
             );
         }
-        eprintln!("\n*** SKIPPED: {CHROMIUM} not installed; the report was not rendered ***\n");
+        eprintln!(
+            "\n*** SKIPPED: {} not installed; the report was not rendered ***\n",
+            chromium.display()
+        );
         return;
     }
     let (tmp, _, html) = reported();
@@ -429,7 +454,7 @@ fn innovation_windows_are_plotted_per_measurement_type() {
     for (name, _) in &expected {
         assert!(svg.contains(&format!(">{name}</text>")), "legend {name}");
     }
-    if Path::new(CHROMIUM).exists() {
+    if chromium().exists() {
         let png = tmp.path().join("innovations.png");
         let console = chromium_console(&html_path, &png);
         assert!(console.is_empty(), "console messages: {console:?}");
