@@ -171,8 +171,8 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
-    /// Write a Foxglove layout for processed runs (map, 3-D view, height, sigma and strain
-    /// plots, events log).
+    /// Write a Foxglove layout for processed runs (map, 3-D view, height, sigma, strain,
+    /// separation and innovation plots, events log).
     Layout {
         /// Output file (e.g. pignav-layout.json; an existing file only with --force).
         #[arg(short = 'o', long = "output")]
