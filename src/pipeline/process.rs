@@ -13,8 +13,8 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -190,12 +190,18 @@ const BATCH: usize = 1024;
 /// Default capacity (batches) of the stage graph's channels.
 const CHANNEL_CAPACITY: usize = 16;
 
+/// The check notes one stage leaves for another: (time ns, text).
+type SharedNotes = Arc<Mutex<Vec<(u64, String)>>>;
+
 /// Reads `/imu`, `/odometer` and `/marker_pass` in log-time order (or reverse),
 /// decodes and checks them (`validate`: faulty samples are excluded here; the
 /// forward check of `read_input_index` reported them).
 struct InputSource {
     messages: IndexedMessages,
     check: NavCheck,
+    /// Where the forward read leaves its check's notes (the input faults it
+    /// excluded or repaired) at the end of the stream.
+    notes: Option<SharedNotes>,
     batch: usize,
     correction: Option<crate::calib::ImuCorrection>,
 }
@@ -237,6 +243,13 @@ impl Source for InputSource {
         }
         if !batch.is_empty() {
             out.emit(batch)?;
+        }
+        if !more && let Some(n) = self.notes.take() {
+            let check =
+                std::mem::replace(&mut self.check, NavCheck::new(Default::default(), false));
+            if let Ok(mut v) = n.lock() {
+                *v = check.finish();
+            }
         }
         Ok(more)
     }
@@ -1224,6 +1237,9 @@ pub fn process(
     // The writer's calls, and so the output bytes, are in the same order.
     let cancel = AtomicBool::new(false);
     let timing = Mutex::new(Vec::new());
+    // The forward read's check notes (the input faults it excluded or
+    // repaired), reported with the input's other faults.
+    let input_notes = Arc::new(Mutex::new(Vec::new()));
     let timed = |pass: &str, stage: &str, t0: Instant| {
         if let Ok(mut v) = timing.lock() {
             v.push(StageTiming {
@@ -1277,8 +1293,18 @@ pub fn process(
             };
             let span = (t_first, t_last);
             let (fwd_spill, alignment, fwd_done) = run_pass::<_, FWD>(
-                input, &index, fwd_stage, "forward", &out_dir, "forward", None, false, span, opts,
+                input,
+                &index,
+                fwd_stage,
+                "forward",
+                &out_dir,
+                "forward",
+                None,
+                false,
+                span,
+                opts,
                 &timing,
+                Some(Arc::clone(&input_notes)),
             )?;
             let alignment = alignment.context("navigation never started")?;
             for w in alignment.launch.iter().flat_map(|l| &l.warnings) {
@@ -1336,7 +1362,7 @@ pub fn process(
                 let range = Some((t_start, end_ns + 1));
                 let (m, _, done) = run_pass::<_, MERGED>(
                     input, &index, stage, "backward", &out_dir, "merged", range, true, span, opts,
-                    &timing,
+                    &timing, None,
                 )?;
                 (Some(m), done)
             };
@@ -1355,6 +1381,24 @@ pub fn process(
             .join()
             .map_err(|_| anyhow::anyhow!("the marker check of {} panicked", input.display()))?;
         let (fwd_spill, alignment, mut fwd_done, merged, bwd_done) = navigated?;
+        let notes = input_notes
+            .lock()
+            .map(|mut v| std::mem::take(&mut *v))
+            .unwrap_or_default();
+        if !notes.is_empty() {
+            eprintln!(
+                "pignav: warning: {}: {} input faults excluded or repaired (listed in /nav/events), the first: {}",
+                input.display(),
+                notes.len(),
+                notes[0].1
+            );
+        }
+        let mut input_events = index.events.clone();
+        input_events.extend(
+            notes
+                .into_iter()
+                .map(|(t, text)| Event::warn(t, format!("{}: {text}", input.display()))),
+        );
         let writer = copied?;
         let check = match checked {
             Ok(c) => Some(c),
@@ -1375,7 +1419,7 @@ pub fn process(
             check.as_ref(),
             input,
             summary,
-            &index.events,
+            &input_events,
             &output,
             opts,
             &survey,
@@ -1411,6 +1455,7 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
             Order::Forward,
         )?,
         check: NavCheck::new(index.check, false),
+        notes: None,
         batch: BATCH,
         correction: None,
     };
@@ -1480,31 +1525,6 @@ fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
     let summary = scan.summary;
     let meta = crate::io::scan::metadata_of(input, &summary, "pignav.run")?.unwrap_or_default();
     let check = CheckConfig::from_run_metadata(&meta);
-    // The forward check of every navigation input, for its notes.
-    let mut nav_check = NavCheck::new(check, false);
-    for m in IndexedMessages::open_with_summary(
-        input,
-        &summary,
-        &["/imu", "/odometer", "/marker_pass"],
-        None,
-        Order::Forward,
-    )? {
-        nav_check.check(&m?);
-    }
-    let notes = nav_check.finish();
-    if !notes.is_empty() {
-        eprintln!(
-            "pignav: warning: {}: {} input faults excluded or repaired (listed in /nav/events), the first: {}",
-            input.display(),
-            notes.len(),
-            notes[0].1
-        );
-    }
-    events.extend(
-        notes
-            .into_iter()
-            .map(|(t, text)| Event::warn(t, format!("{}: {text}", input.display()))),
-    );
     Ok(InputIndex {
         summary,
         events,
@@ -1540,6 +1560,7 @@ fn run_pass<S, const W: usize>(
     (t_first, t_last): (u64, u64),
     opts: &ProcessOptions,
     timing: &Mutex<Vec<StageTiming>>,
+    notes: Option<SharedNotes>,
 ) -> Result<(Spill<W>, Option<AlignmentReport>, Option<Box<Runner>>)>
 where
     S: Stage<In = Vec<Input>, Out = Vec<PassOut>>,
@@ -1559,6 +1580,7 @@ where
             order,
         )?,
         check: NavCheck::new(index.check, reverse),
+        notes,
         batch: opts.batch.max(1),
         correction: index.correction,
     };
