@@ -54,7 +54,10 @@ struct PendingPass {
     id: String,
 }
 
-struct Stream {
+/// The odometric record of the marker passes, fed the run's inputs in time
+/// order: what `check-markers` needs, built in one streaming pass (by
+/// `read_passes` here, by the forward pass of `process` there).
+pub struct Stream {
     /// The wheels combined as `process` combines them.
     wheels: WheelCombiner,
     // Alignment.
@@ -79,13 +82,69 @@ struct Stream {
 }
 
 impl Stream {
+    /// A record starting at the launch point with the launch-marker heading.
+    pub fn new(
+        launch_start: &Geodetic,
+        heading_rad: f64,
+        meters_per_tick: f64,
+        wheel_radius_m: f64,
+    ) -> Self {
+        Stream {
+            wheels: WheelCombiner::new(WINDOW_NS, meters_per_tick, wheel_radius_m),
+            window: QuietWindow::new(),
+            recent: VecDeque::new(),
+            first_ticks: None,
+            launch_start: *launch_start,
+            heading_rad,
+            c_bn: None,
+            aligned_at_ns: 0,
+            prev_imu: None,
+            omega_ie_n: earth_rate_enu_rad_s(launch_start.lat_rad),
+            win_start: None,
+            path_m: 0.0,
+            disp_m: Vector3::zeros(),
+            turn_rad: 0.0,
+            speed_m_s: 0.0,
+            pending: VecDeque::new(),
+            passes: vec![],
+        }
+    }
+
+    /// A marker pass (placed once the odometer window holding it closes).
+    pub fn pass(&mut self, t_ns: u64, id: String) {
+        self.pending.push_back(PendingPass { t_ns, id });
+    }
+
+    /// The passes and the departure time; an error naming `input` when the
+    /// tool never departed.
+    pub fn finish(mut self, input: &Path) -> Result<(Vec<PassObs>, u64)> {
+        if self.c_bn.is_none() {
+            bail!(
+                "{}: topic /odometer: the wheels never turn, the tool never departed",
+                input.display()
+            );
+        }
+        // Passes after the last odometer sample: the tool is where the odometer last saw it.
+        for p in std::mem::take(&mut self.pending) {
+            self.passes.push(PassObs {
+                id: p.id,
+                t_ns: p.t_ns,
+                path_m: self.path_m,
+                disp_enu_m: self.disp_m,
+                speed_m_s: self.speed_m_s,
+                turn_rad: self.turn_rad,
+            });
+        }
+        Ok((self.passes, self.aligned_at_ns))
+    }
+
     fn axis(&self) -> Vector3<f64> {
         self.c_bn
             .map(|c| c.column(0).into_owned())
             .unwrap_or_else(Vector3::x)
     }
 
-    fn imu(&mut self, s: ImuIncrement) {
+    pub fn imu(&mut self, s: ImuIncrement) {
         match &mut self.c_bn {
             None => {
                 // Levelling data: samples older than the departure margin.
@@ -128,7 +187,7 @@ impl Stream {
         Ok(())
     }
 
-    fn odometer(&mut self, t_ns: u64, ticks: Vec<i64>, at: &str) -> Result<()> {
+    pub fn odometer(&mut self, t_ns: u64, ticks: Vec<i64>, at: &str) -> Result<()> {
         match &self.first_ticks {
             None => self.first_ticks = Some(ticks.clone()),
             Some(f) if self.c_bn.is_none() && *f != ticks => {
@@ -218,25 +277,7 @@ pub fn read_passes(
     // The wheels run on the pipe wall, about half the outer diameter from the axis.
     let wheel_radius_m =
         0.5 * crate::pipeline::curvature::outer_diameter_of(Some(&run_meta)).max(0.0);
-    let mut st = Stream {
-        wheels: WheelCombiner::new(WINDOW_NS, meters_per_tick, wheel_radius_m),
-        window: QuietWindow::new(),
-        recent: VecDeque::new(),
-        first_ticks: None,
-        launch_start: *launch_start,
-        heading_rad,
-        c_bn: None,
-        aligned_at_ns: 0,
-        prev_imu: None,
-        omega_ie_n: earth_rate_enu_rad_s(launch_start.lat_rad),
-        win_start: None,
-        path_m: 0.0,
-        disp_m: Vector3::zeros(),
-        turn_rad: 0.0,
-        speed_m_s: 0.0,
-        pending: VecDeque::new(),
-        passes: vec![],
-    };
+    let mut st = Stream::new(launch_start, heading_rad, meters_per_tick, wheel_radius_m);
     let mut messages = IndexedMessages::open(
         input,
         &["/imu", "/odometer", "/marker_pass"],
@@ -295,32 +336,12 @@ pub fn read_passes(
                 if p.marker_id.is_empty() {
                     bail!("{at}: empty marker_id");
                 }
-                st.pending.push_back(PendingPass {
-                    t_ns: p.timestamp_ns,
-                    id: p.marker_id,
-                });
+                st.pass(p.timestamp_ns, p.marker_id);
             }
             _ => {}
         }
     }
-    if st.c_bn.is_none() {
-        bail!(
-            "{}: topic /odometer: the wheels never turn, the tool never departed",
-            input.display()
-        );
-    }
-    // Passes after the last odometer sample: the tool is where the odometer last saw it.
-    for p in std::mem::take(&mut st.pending) {
-        st.passes.push(PassObs {
-            id: p.id,
-            t_ns: p.t_ns,
-            path_m: st.path_m,
-            disp_enu_m: st.disp_m,
-            speed_m_s: st.speed_m_s,
-            turn_rad: st.turn_rad,
-        });
-    }
-    Ok((st.passes, st.aligned_at_ns))
+    st.finish(input)
 }
 
 fn opt_f(x: Option<f64>, prec: usize) -> String {

@@ -556,7 +556,12 @@ struct Runner {
     events: Vec<Event>,
     /// NIS of the applied updates, by type and chainage window (/nav/innovations).
     innovations: InnovationLog,
+    /// Forward only: check-markers' record of the passes and the departure
+    /// time, or why it could not be made.
+    marker_passes: Option<MarkerPasses>,
 }
+
+type MarkerPasses = std::result::Result<(Vec<crate::markers::check::PassObs>, u64), String>;
 
 /// Odometer noise grows with the turn rate: in bends the wheels roll paths
 /// that differ by ±κ·r and slip (issue: slips at induction bends), so within a
@@ -597,6 +602,7 @@ impl Runner {
             forward_priors: BTreeMap::new(),
             events: vec![],
             innovations: InnovationLog::default(),
+            marker_passes: None,
         }
     }
 
@@ -848,6 +854,11 @@ struct ForwardStage {
     innovation_window_m: f64,
     period_ns: u64,
     next_ns: u64,
+    /// check-markers' odometric record of the passes, fed the same inputs
+    /// (None once it failed: `marker_check_error` says why).
+    marker_check: Option<Box<crate::cmd::check_markers::Stream>>,
+    marker_check_error: Option<String>,
+    input: PathBuf,
 }
 
 impl ForwardStage {
@@ -909,6 +920,27 @@ impl Stage for ForwardStage {
     fn process(&mut self, batch: Vec<Input>, out: &mut Emitter<Vec<PassOut>>) -> Result<()> {
         let mut outs = Vec::new();
         for input in batch {
+            if let Some(st) = &mut self.marker_check {
+                let fed = match &input {
+                    Input::Imu(s) => {
+                        st.imu(*s);
+                        Ok(())
+                    }
+                    Input::Odometer { t_ns, ticks } => st.odometer(
+                        *t_ns,
+                        ticks.clone(),
+                        &format!("topic /odometer at t={t_ns} ns"),
+                    ),
+                    Input::Pass { t_ns, id } => {
+                        st.pass(*t_ns, id.clone());
+                        Ok(())
+                    }
+                };
+                if let Err(e) = fed {
+                    self.marker_check = None;
+                    self.marker_check_error = Some(format!("{e:#}"));
+                }
+            }
             match &mut self.phase {
                 FwdPhase::Trap(trap) => match input {
                     Input::Imu(s) => trap.imu(s),
@@ -952,6 +984,13 @@ impl Stage for ForwardStage {
                 let open = r.odo.finish(t);
                 r.events
                     .extend(open.iter().map(|e| exclusion_event(e, true)));
+                r.marker_passes = Some(match self.marker_check.take() {
+                    Some(st) => st.finish(&self.input).map_err(|e| format!("{e:#}")),
+                    None => Err(self
+                        .marker_check_error
+                        .take()
+                        .unwrap_or_else(|| "not run".into())),
+                });
                 out.emit(vec![PassOut::Done { runner: r }])?;
             }
             FwdPhase::Finished => {}
@@ -1252,18 +1291,6 @@ pub fn process(
         }
     };
     std::thread::scope(|scope| {
-        // check-markers (the odometer against the survey, independent of the
-        // filters) gives the "suspicious" part of each marker's verdict.
-        let checker = scope.spawn(|| {
-            let cfg = crate::markers::check::CheckConfig {
-                pass_time_sigma_s: opts.pass_time_sigma_s,
-                ..Default::default()
-            };
-            let t0 = Instant::now();
-            let r = crate::cmd::check_markers::check_run(input, survey_path, &cfg);
-            timed("check", "check-markers", t0);
-            r
-        });
         let copier = scope.spawn(|| -> Result<McapWriter> {
             let t0 = Instant::now();
             let mut w = McapWriter::create(&output)?;
@@ -1290,6 +1317,14 @@ pub fn process(
                 innovation_window_m: opts.innovation_window_m,
                 period_ns,
                 next_ns: 0,
+                marker_check: Some(Box::new(crate::cmd::check_markers::Stream::new(
+                    &launch_start,
+                    crate::align::baseline_heading_rad(&launch_start, &launch_end),
+                    meters_per_tick,
+                    wheel_radius_m,
+                ))),
+                marker_check_error: None,
+                input: input.to_path_buf(),
             };
             let span = (t_first, t_last);
             let (fwd_spill, alignment, fwd_done) = run_pass::<_, FWD>(
@@ -1377,9 +1412,6 @@ pub fn process(
         let copied = copier
             .join()
             .map_err(|_| anyhow::anyhow!("the copy of {} panicked", input.display()))?;
-        let checked = checker
-            .join()
-            .map_err(|_| anyhow::anyhow!("the marker check of {} panicked", input.display()))?;
         let (fwd_spill, alignment, mut fwd_done, merged, bwd_done) = navigated?;
         let notes = input_notes
             .lock()
@@ -1400,17 +1432,35 @@ pub fn process(
                 .map(|(t, text)| Event::warn(t, format!("{}: {text}", input.display()))),
         );
         let writer = copied?;
-        let check = match checked {
-            Ok(c) => Some(c),
-            Err(e) => {
+        // check-markers (the odometer against the survey, independent of the
+        // filters) on the record the forward pass made: the "suspicious"
+        // part of each marker's verdict.
+        let t_check = Instant::now();
+        let check = match fwd_done.marker_passes.take() {
+            Some(Ok((passes, departed_ns))) => {
+                let cfg = crate::markers::check::CheckConfig {
+                    pass_time_sigma_s: opts.pass_time_sigma_s,
+                    ..Default::default()
+                };
+                Some(crate::markers::check::check_markers(
+                    &passes,
+                    &survey,
+                    &launch_start,
+                    departed_ns,
+                    &cfg,
+                ))
+            }
+            Some(Err(e)) => {
                 let text = format!(
-                    "check-markers could not run ({e:#}): the marker verdicts rest on the gate alone"
+                    "check-markers could not run ({e}): the marker verdicts rest on the gate alone"
                 );
                 eprintln!("pignav: warning: {text}");
                 fwd_done.events.push(Event::warn(t_first, text));
                 None
             }
+            None => None,
         };
+        timed("check", "check-markers", t_check);
 
         // Pass 3: the output file.
         let t0 = Instant::now();
