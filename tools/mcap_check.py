@@ -62,8 +62,9 @@ def _run_quiet(cmd: list[str], what: str) -> None:
         sys.exit(2)
 
 
-def ensure_venv() -> None:
-    """Creates/updates tools/.venv and re-executes this script inside it."""
+def ensure_venv(script: str | None = None) -> None:
+    """Creates/updates tools/.venv and re-executes `script` (default: this
+    one) inside it, with the same arguments."""
     want = _requirements_hash()
     have = None
     if os.path.exists(MARKER):
@@ -81,7 +82,7 @@ def ensure_venv() -> None:
             f.write(want + "\n")
     if not _in_venv():
         py = _venv_python()
-        os.execv(py, [py, os.path.abspath(__file__), *sys.argv[1:]])
+        os.execv(py, [py, os.path.abspath(script or __file__), *sys.argv[1:]])
 
 
 class CheckError(Exception):
