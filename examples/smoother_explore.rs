@@ -23,7 +23,7 @@
 use nalgebra::{SMatrix, UnitQuaternion, Vector3};
 use pignav::earth::{Geodetic, enu_from};
 use pignav::filter::ekf::{Direction, Ekf, FilterConfig, Gate};
-use pignav::filter::model::{SensorClass, initial_variances};
+use pignav::filter::model::{SensorClass, backward_initial_variances, initial_variances};
 use pignav::ins::{ImuIncrement, NavState};
 use pignav::io::{IndexedMessages, Order};
 use pignav::markers::{MarkerKind, Survey};
@@ -281,16 +281,7 @@ fn main() -> anyhow::Result<()> {
         },
     )?;
     // Backward: from the forward end state, "no prior information" on the navigation errors.
-    let pb = initial_variances(
-        &class,
-        Vector3::new(10.0, 10.0, 10.0),
-        0.1,
-        Vector3::new(
-            0.1f64.to_radians(),
-            0.1f64.to_radians(),
-            1.0f64.to_radians(),
-        ),
-    );
+    let pb = backward_initial_variances(&class);
     let start_b = if std::env::var("TRUTHEND").is_ok() {
         let mut s = nav(truth.last().unwrap());
         s.t_ns = fwd.state.t_ns;

@@ -214,6 +214,23 @@ pub fn initial_variances(
     p
 }
 
+/// Initial variances of the backward filter, which starts from the forward
+/// end state with "no prior information" on the navigation errors (mission
+/// brief): 10 m, 0.1 m/s, 0.1 deg of tilt and 1 deg of heading; the
+/// sensor errors start from the class (their estimates from the forward end).
+pub fn backward_initial_variances(class: &SensorClass) -> StateVec {
+    initial_variances(
+        class,
+        Vector3::new(10.0, 10.0, 10.0),
+        0.1,
+        Vector3::new(
+            0.1f64.to_radians(),
+            0.1f64.to_radians(),
+            1.0f64.to_radians(),
+        ),
+    )
+}
+
 /// Rows of H for the odometer velocity measurement (zIV) in the body frame,
 /// z = C_est^T v_est − ṡ_meas e_x, with the non-holonomic constraint in the
 /// y and z rows (Groves eq. 16.39 and §16.3 for the constraint):

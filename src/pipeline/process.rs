@@ -29,7 +29,7 @@ use crate::align::trap::TrapBins;
 use crate::earth::attitude::{Euler, euler_from_dcm, quat_from_dcm, quat_from_euler, wrap_pi};
 use crate::earth::{Geodetic, ecef_to_enu_matrix, enu_from, geodetic_at_enu};
 use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate, Innovation};
-use crate::filter::model::{SensorClass, initial_variances};
+use crate::filter::model::{SensorClass, backward_initial_variances, initial_variances};
 use crate::ins::{ImuIncrement, NavState};
 use crate::io::spill::{Spill, SpillReader, SpillWriter};
 use crate::io::{IndexedMessages, McapWriter, Order, Summary, ensure_distinct};
@@ -1353,17 +1353,7 @@ pub fn process(
             let (merged, bwd_done) = if opts.aiding == Aiding::None {
                 (None, None)
             } else {
-                let class = &cfg.class;
-                let pb = initial_variances(
-                    class,
-                    Vector3::new(10.0, 10.0, 10.0),
-                    0.1,
-                    Vector3::new(
-                        0.1f64.to_radians(),
-                        0.1f64.to_radians(),
-                        1.0f64.to_radians(),
-                    ),
-                );
+                let pb = backward_initial_variances(&cfg.class);
                 let f = &fwd_done.ekf;
                 let mut ekf = Ekf::new(f.state, &pb, Direction::Backward, cfg.clone())
                     .context("backward initial covariance is not positive definite")?;
