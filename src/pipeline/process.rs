@@ -1346,8 +1346,36 @@ pub fn process(
             for w in alignment.launch.iter().flat_map(|l| &l.warnings) {
                 eprintln!("pignav: warning: {}: {w}", input.display());
             }
-            let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
+            let mut fwd_done =
+                fwd_done.context("the forward pass ended without its final state")?;
             let t_start = alignment_start(&fwd_spill)?;
+
+            // check-markers (the odometer against the survey, independent of
+            // the filters) on the record the forward pass made, beside the
+            // backward pass: the "suspicious" part of each marker's verdict.
+            let marker_passes = fwd_done.marker_passes.take();
+            let checker = scope.spawn(|| {
+                let t_check = Instant::now();
+                let check = match marker_passes {
+                    Some(Ok((passes, departed_ns))) => {
+                        let cfg = crate::markers::check::CheckConfig {
+                            pass_time_sigma_s: opts.pass_time_sigma_s,
+                            ..Default::default()
+                        };
+                        Ok(crate::markers::check::check_markers(
+                            &passes,
+                            &survey,
+                            &launch_start,
+                            departed_ns,
+                            &cfg,
+                        ))
+                    }
+                    Some(Err(e)) => Err(e),
+                    None => Err("not run".to_string()),
+                };
+                timed("check", "check-markers", t_check);
+                check
+            });
 
             // Pass 2: the backward filter from the forward end state with "no prior
             // information" on the navigation errors, merged with the forward solution.
@@ -1393,7 +1421,7 @@ pub fn process(
                 (Some(m), done)
             };
 
-            Ok((fwd_spill, alignment, fwd_done, merged, bwd_done))
+            Ok((fwd_spill, alignment, fwd_done, merged, bwd_done, checker))
         };
         let navigated = passes();
         if navigated.is_err() {
@@ -1403,7 +1431,7 @@ pub fn process(
         let copied = copier
             .join()
             .map_err(|_| anyhow::anyhow!("the copy of {} panicked", input.display()))?;
-        let (fwd_spill, alignment, mut fwd_done, merged, bwd_done) = navigated?;
+        let (fwd_spill, alignment, mut fwd_done, merged, bwd_done, checker) = navigated?;
         let notes = input_notes
             .lock()
             .map(|mut v| std::mem::take(&mut *v))
@@ -1426,22 +1454,12 @@ pub fn process(
         // check-markers (the odometer against the survey, independent of the
         // filters) on the record the forward pass made: the "suspicious"
         // part of each marker's verdict.
-        let t_check = Instant::now();
-        let check = match fwd_done.marker_passes.take() {
-            Some(Ok((passes, departed_ns))) => {
-                let cfg = crate::markers::check::CheckConfig {
-                    pass_time_sigma_s: opts.pass_time_sigma_s,
-                    ..Default::default()
-                };
-                Some(crate::markers::check::check_markers(
-                    &passes,
-                    &survey,
-                    &launch_start,
-                    departed_ns,
-                    &cfg,
-                ))
-            }
-            Some(Err(e)) => {
+        let checked = checker
+            .join()
+            .map_err(|_| anyhow::anyhow!("the marker check of {} panicked", input.display()))?;
+        let check = match checked {
+            Ok(c) => Some(c),
+            Err(e) => {
                 let text = format!(
                     "check-markers could not run ({e}): the marker verdicts rest on the gate alone"
                 );
@@ -1449,9 +1467,7 @@ pub fn process(
                 fwd_done.events.push(Event::warn(t_first, text));
                 None
             }
-            None => None,
         };
-        timed("check", "check-markers", t_check);
 
         // Pass 3: the output file.
         let t0 = Instant::now();
