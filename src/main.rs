@@ -128,6 +128,10 @@ enum Command {
         /// (the physical floor of `process`, for tools/bench_process.sh).
         #[arg(long, hide = true)]
         decode_only: bool,
+        /// Diagnostics: apply every marker, without the chi-square and leave-one-out
+        /// gates (to see what an ungated blunder does to the solution; never for delivery).
+        #[arg(long)]
+        no_marker_gate: bool,
         /// Chainage window of the innovation statistics (/nav/innovations), m.
         #[arg(long, default_value_t = pignav::pipeline::innovations::WINDOW_M)]
         innovation_window_m: f64,
@@ -382,6 +386,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             pass_time_sigma_s,
             rate_hz,
             innovation_window_m,
+            no_marker_gate,
             decode_only,
             stats,
             force,
@@ -403,6 +408,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 pass_time_sigma_s,
                 rate_hz,
                 innovation_window_m,
+                marker_gate: !no_marker_gate,
                 force,
                 quiet,
                 calibration: calibration

@@ -430,3 +430,65 @@ fn each_marker_has_a_combined_verdict_with_its_numbers() {
         "{m:?}"
     );
 }
+
+/// Issue 11: a blunder marker accepted with gating disabled stands out at its
+/// chainage, in the marker innovations (both passes apply it) and in the
+/// forward/backward separation; with the gate (the default) nothing does.
+#[test]
+fn an_ungated_blunder_stands_out_at_its_chainage() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = edited_survey(tmp.path(), "M002", |m| m.latitude_deg += 20.0 / 111_250.0);
+    let out = tmp.path().join("ungated.mcap");
+    process(
+        &bad,
+        &out,
+        &["--no-marker-gate", "--innovation-window-m", "100"],
+    );
+    let r = residuals(&out);
+    let m = r.iter().find(|r| r.marker_id == "M002").unwrap();
+    assert!(m.used, "gating is off: {m:?}");
+    let d = m.distance_m;
+    let w: Vec<pignav::msg::InnovationWindow> =
+        IndexedMessages::open(&out, &["/nav/innovations"], None, Order::Forward)
+            .unwrap()
+            .map(|m| m.unwrap().decode().unwrap())
+            .collect();
+    let flagged: Vec<_> = w
+        .iter()
+        .filter(|w| w.measurement == "marker" && pignav::pipeline::innovations::window_flagged(w))
+        .collect();
+    // The blunder's own window is flagged (the first filter to meet it sees
+    // a 20 m innovation against sub-metre sigmas).
+    assert!(
+        flagged
+            .iter()
+            .any(|w| w.start_distance_m <= d && d < w.end_distance_m),
+        "no flagged marker window at {d:.0} m: {flagged:?}"
+    );
+    let meta = pignav::io::read_metadata(&out, "pignav.processing")
+        .unwrap()
+        .unwrap();
+    assert_eq!(meta["marker_gate"], "off");
+    // The separation is beyond 3 sigma somewhere within 100 m of the blunder.
+    let q: serde_json::Value = serde_json::from_str(&meta["quality"]).unwrap();
+    let near = q["worst_stretches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|s| s[0].as_f64().unwrap() <= d + 100.0 && s[1].as_f64().unwrap() >= d - 100.0);
+    assert!(near, "no separation stretch near {d:.0} m: {q}");
+
+    // Gated (the default), the blunder is rejected and no marker window stands out.
+    let out = tmp.path().join("gated.mcap");
+    process(&bad, &out, &["--innovation-window-m", "100"]);
+    let flagged = IndexedMessages::open(&out, &["/nav/innovations"], None, Order::Forward)
+        .unwrap()
+        .map(|m| {
+            m.unwrap()
+                .decode::<pignav::msg::InnovationWindow>()
+                .unwrap()
+        })
+        .filter(|w| w.measurement == "marker" && pignav::pipeline::innovations::window_flagged(w))
+        .count();
+    assert_eq!(flagged, 0);
+}

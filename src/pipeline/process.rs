@@ -79,6 +79,9 @@ pub struct ProcessOptions {
     pub pass_time_sigma_s: f64,
     /// Chainage window of the innovation statistics, m.
     pub innovation_window_m: f64,
+    /// Gate the markers (chi-square, leave-one-out backward); off only to
+    /// see what an ungated blunder does (`--no-marker-gate`).
+    pub marker_gate: bool,
     pub force: bool,
     pub quiet: bool,
     /// Inputs per batch and batches per channel of the stage graphs: tuning
@@ -99,6 +102,7 @@ impl Default for ProcessOptions {
             cross_validate: false,
             pass_time_sigma_s: 0.05,
             innovation_window_m: super::innovations::WINDOW_M,
+            marker_gate: true,
             force: false,
             quiet: false,
             batch: BATCH,
@@ -1264,10 +1268,14 @@ pub fn process(
         .of_kind(MarkerKind::Marker)
         .map(|m| (m.id.clone(), m.clone()))
         .collect();
-    let cfg = FilterConfig {
+    let mut cfg = FilterConfig {
         class: SensorClass::default(),
         ..FilterConfig::default()
     };
+    if !opts.marker_gate {
+        // Diagnostics only: every marker is applied, a blunder included.
+        cfg.gate_chi2_3dof = f64::INFINITY;
+    }
     let period_ns = (1e9 / opts.rate_hz).round() as u64;
     let (t_first, t_last) = (summary.message_start_time_ns, summary.message_end_time_ns);
 
@@ -2122,6 +2130,9 @@ fn write_output(
     meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
     meta.insert("aiding".to_string(), opts.aiding.as_str().to_string());
     meta.insert("rate_hz".to_string(), opts.rate_hz.to_string());
+    if !opts.marker_gate {
+        meta.insert("marker_gate".to_string(), "off".to_string());
+    }
     meta.insert(
         "pass_time_sigma_s".to_string(),
         opts.pass_time_sigma_s.to_string(),
