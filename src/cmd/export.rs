@@ -88,15 +88,7 @@ pub(crate) fn verdict_of(r: &MarkerResidual) -> String {
     if !r.verdict.is_empty() {
         return r.verdict.clone();
     }
-    if r.used && r.reason.is_empty() {
-        "used".into()
-    } else if r.used {
-        "used in part".into()
-    } else if r.reason.starts_with("gated") {
-        "rejected".into()
-    } else {
-        r.reason.split(':').next().unwrap_or("").to_string()
-    }
+    crate::markers::gate_outcome(r.used, &r.reason)
 }
 
 /// The navigated position at `t_ns`, linear in ENU between the two

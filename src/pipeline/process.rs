@@ -1983,23 +1983,8 @@ fn write_output(
         if used {
             used_count += 1;
         }
-        verdicts.insert(
-            m.id.clone(),
-            if used && rejected.is_empty() {
-                "used".into()
-            } else if used {
-                "used in part".into()
-            } else if !rejected.is_empty() {
-                "rejected".into()
-            } else {
-                reason.split(':').next().unwrap_or("").to_string()
-            },
-        );
-        let (verdict, verdict_detail) = marker_verdict(
-            verdicts.get(&m.id).map(String::as_str).unwrap_or(""),
-            &m.id,
-            check,
-        );
+        let (verdict, verdict_detail) =
+            marker_verdict(&crate::markers::gate_outcome(used, &reason), &m.id, check);
         verdicts.insert(m.id.clone(), verdict.clone());
         residual_msgs.push(msg::MarkerResidual {
             verdict,
