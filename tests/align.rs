@@ -10,26 +10,26 @@ use common::{ok, pignav, simulate};
 use pignav::io::{IndexedMessages, Order};
 use serde_json::Value;
 
+/// The simulate arguments of the base run (see `run_dir`).
+const BASE_RUN: [&str; 12] = [
+    "--length-km",
+    "0.3",
+    "--seed",
+    "5",
+    "--truth-rate-hz",
+    "10",
+    "--warmup-s",
+    "60",
+    "--vibration-s",
+    "120",
+    "--quiet-s",
+    "400",
+];
+
 /// A 0.3 km run: warm-up 60 s, vibration 120 s, quiet 400 s; seed 5.
 fn run_dir() -> &'static Path {
     static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    &DIR.get_or_init(|| {
-        simulate(&[
-            "--length-km",
-            "0.3",
-            "--seed",
-            "5",
-            "--truth-rate-hz",
-            "10",
-            "--warmup-s",
-            "60",
-            "--vibration-s",
-            "120",
-            "--quiet-s",
-            "400",
-        ])
-    })
-    .1
+    &DIR.get_or_init(|| simulate(&BASE_RUN)).1
 }
 
 fn align_json(dir: &Path) -> Value {
@@ -113,22 +113,7 @@ fn align_finds_the_quiet_interval_and_levels_to_the_accelerometer_limit() {
 
 #[test]
 fn an_imu_ten_times_its_class_is_out_of_class() {
-    let (_tmp, dir) = simulate(&[
-        "--length-km",
-        "0.3",
-        "--seed",
-        "5",
-        "--truth-rate-hz",
-        "10",
-        "--warmup-s",
-        "60",
-        "--vibration-s",
-        "120",
-        "--quiet-s",
-        "400",
-        "--imu-error-scale",
-        "10",
-    ]);
+    let (_tmp, dir) = simulate(&[&BASE_RUN[..], &["--imu-error-scale", "10"]].concat());
     let e = errors(&dir);
     // The drawn class sigma is scaled: 0.5 deg/h instead of 0.05.
     let s = e["gyro"]["bias_sigma"].as_f64().unwrap().to_degrees() * 3600.0;

@@ -15,7 +15,7 @@ fn fixture(name: &str) -> PathBuf {
         .join(name)
 }
 
-fn process(survey: &Path, out: &Path, extra: &[&str]) {
+fn process(survey: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
     let run = fixture("run.mcap");
     let mut args = vec![
         "process",
@@ -27,7 +27,7 @@ fn process(survey: &Path, out: &Path, extra: &[&str]) {
         out.to_str().unwrap(),
     ];
     args.extend_from_slice(extra);
-    ok(&args);
+    ok(&args)
 }
 
 fn evaluate(out: &Path, survey: &Path) -> serde_json::Value {
@@ -358,17 +358,7 @@ fn innovations_are_windowed_by_chainage_and_consistent_on_a_clean_run() {
 fn stats_name_every_pass_and_stage_with_its_time() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out.mcap");
-    let (run, survey) = (fixture("run.mcap"), fixture("markers.csv"));
-    let o = ok(&[
-        "process",
-        run.to_str().unwrap(),
-        "--markers",
-        survey.to_str().unwrap(),
-        "-q",
-        "--stats",
-        "-o",
-        out.to_str().unwrap(),
-    ]);
+    let o = process(&fixture("markers.csv"), &out, &["--stats"]);
     let err = String::from_utf8_lossy(&o.stderr);
     let rows: Vec<Vec<&str>> = err
         .lines()
