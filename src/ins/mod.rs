@@ -155,13 +155,6 @@ impl EarthAt {
         )
     }
 
-    /// ζ = (ω_ie + ω_en) Δt for the mid velocity `vel`.
-    #[inline(always)]
-    fn zeta(&self, vel: &Vector3<f64>, dt_s: f64) -> Vector3<f64> {
-        let w_en = self.w_en(vel);
-        Vector3::new(w_en.x, self.w_n + w_en.y, self.w_u + w_en.z) * dt_s
-    }
-
     /// ζ = (ω_ie + ω_en) Δt and g − (2ω_ie + ω_en) × v for the mid velocity `vel`.
     #[inline(always)]
     fn rates(&self, vel: &Vector3<f64>, dt_s: f64) -> (Vector3<f64>, Vector3<f64>) {
@@ -285,6 +278,14 @@ impl EarthLin {
         }
     }
 
+    /// Whether (`lat_rad`, `height_m`) is within `frac` of the range of the
+    /// first-order update (false for the NaN anchor of "none").
+    #[inline(always)]
+    fn within(&self, lat_rad: f64, height_m: f64, frac: f64) -> bool {
+        (lat_rad - self.lat_rad).abs() * self.tan1 <= frac * LIN_MAX_DLAT_RAD
+            && (height_m - self.height_m).abs() <= frac * LIN_MAX_DH_M
+    }
+
     /// The terms at (`lat_rad`, `height_m`) by the first-order update, if
     /// within its range.
     #[inline(always)]
@@ -315,21 +316,14 @@ fn earth_at_cold(lat_rad: f64, height_m: f64) -> EarthAt {
     EarthLin::new(lat_rad, height_m).at
 }
 
-#[cold]
-#[inline(never)]
-fn earth_lin_cold(lat_rad: f64, height_m: f64) -> EarthLin {
-    EarthLin::new(lat_rad, height_m)
-}
-
 /// (I − ½[ζ×]) u.
 #[inline(always)]
 fn rotate_half_back(zeta: &Vector3<f64>, u: &Vector3<f64>) -> Vector3<f64> {
     u - 0.5 * zeta.cross(u)
 }
 
-/// The forward step with the Earth terms at the start position given (`e0`)
-/// and those at the mid position from `lin` (a first-order update from an
-/// anchor near the start).
+/// The forward step with the Earth terms at the start and mid positions
+/// from `lin` (a first-order update from an anchor near the start).
 ///
 /// Predictor: velocity with the start terms and the start velocity, then
 /// position with the mid velocity; corrector: velocity and position with
@@ -339,7 +333,6 @@ fn forward_with(
     s: &NavState,
     prev: Option<&ImuIncrement>,
     cur: &ImuIncrement,
-    e0: &EarthAt,
     lin: &EarthLin,
 ) -> NavState {
     let (phi, dv_b) = compensate(prev, cur);
@@ -347,19 +340,25 @@ fn forward_with(
     let v0 = s.vel_enu_m_s;
     // C_b^n(k−1) Δv^b, the same in both passes.
     let u = s.att * dv_b;
-    // Predictor.
-    let (z, accel) = e0.rates(&v0, dt);
-    let vel = v0 + rotate_half_back(&z, &u) + accel * dt;
-    let r = e0.pos_increment(&(0.5 * (v0 + vel)), dt);
-    // Corrector at the predicted mid position.
+    // The anchor's terms as they are: the anchor is within 0.3 m of the
+    // start, which moves the predicted mid velocity by < 1e-8 m/s.
+    let e0 = lin.at;
+    // Predictor: the mid velocity with the start terms (the frame rotation
+    // ½ ζ × u would move it by 5e-9 m/s: left out).
+    let (_, accel) = e0.rates(&v0, dt);
+    let mid_p = v0 + 0.5 * (u + accel * dt);
+    let r = e0.pos_increment(&mid_p, dt);
+    // Corrector at the predicted mid position. The nav-frame rotation over
+    // the step, (ω_ie + ω_en) Δt, takes the predicted mid velocity: it
+    // differs from the corrected one by ~1e-8 m/s (ζ by 1e-17 rad), and this
+    // keeps the attitude update off the corrector's chain.
     let e = lin.near(
         0.5 * (s.pos.lat_rad + (s.pos.lat_rad + r.x)),
         0.5 * (s.pos.height_m + (s.pos.height_m + r.z)),
     );
-    let (z, accel) = e.rates(&(0.5 * (v0 + vel)), dt);
-    let vel = v0 + rotate_half_back(&z, &u) + accel * dt;
+    let (zeta, accel) = e.rates(&mid_p, dt);
+    let vel = v0 + rotate_half_back(&zeta, &u) + accel * dt;
     let mid_vel = 0.5 * (v0 + vel);
-    let zeta = e.zeta(&mid_vel, dt);
     let r = e.pos_increment(&mid_vel, dt);
     NavState {
         t_ns: cur.t_ns,
@@ -383,7 +382,7 @@ fn forward_with(
 /// first-order update exact to rounding (see `EarthLin`).
 pub fn step_forward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> NavState {
     let lin = EarthLin::new(s.pos.lat_rad, s.pos.height_m);
-    forward_with(s, prev, cur, &lin.at, &lin)
+    forward_with(s, prev, cur, &lin)
 }
 
 /// Backward step: state at t_k and sample k (with sample k−1, as the forward
@@ -453,24 +452,21 @@ const SIN_COS_ADD_MAX_RAD: f64 = 1e-4;
 /// Runs the mechanization over a stream of samples, remembering the previous
 /// one for the coning and sculling terms.
 ///
-/// It keeps the Earth terms and their derivatives at an anchor position,
-/// evaluated in the previous step at this step's predicted mid position,
-/// uses them as they are in the predictor and takes the corrector's terms
-/// from them by the first-order update (`EarthLin`): the sqrt and divisions of the next step's anchor run
-/// alongside this step instead of before it, and its sin/cos come by angle
-/// addition from an exact `sin_cos` at most 1e-4 rad (640 m) away. The
-/// result equals `step_forward` to rounding (~1e-16 relative in the Earth
-/// terms), and `step_backward` inverts both.
+/// It keeps the Earth terms and their derivatives at an anchor position and
+/// takes every step's terms (start and mid position) from them by the
+/// first-order update (`EarthLin`, a few multiply–adds); the anchor, with
+/// its sqrt and divisions, is renewed only when the start has used half its
+/// range, and its sin/cos come by angle addition from an exact `sin_cos` at
+/// most 1e-4 rad (640 m) away. The result equals `step_forward` to rounding
+/// (~1e-16 relative in the Earth terms), and `step_backward` inverts both.
 #[derive(Clone, Debug)]
 pub struct Strapdown {
     pub state: NavState,
     prev: Option<ImuIncrement>,
     /// Path length integrated from |v| (trapezoid), m.
     pub distance_m: f64,
-    /// Anchor of this step's Earth terms (latitude NaN: none).
+    /// Anchor of the Earth terms (latitude NaN: none).
     earth: EarthLin,
-    /// Latitude and height at the start of the previous step.
-    last_lat_h: (f64, f64),
     /// A latitude with its exact sin and cos (NaN: none).
     sin_cos_base: (f64, f64, f64),
     /// A velocity and its norm.
@@ -486,18 +482,25 @@ impl Strapdown {
             prev: None,
             distance_m: 0.0,
             earth,
-            last_lat_h: (state.pos.lat_rad, state.pos.height_m),
             sin_cos_base: (f64::NAN, f64::NAN, f64::NAN),
             speed: (state.vel_enu_m_s, state.vel_enu_m_s.norm()),
         }
     }
 
-    /// The anchor at (`lat_rad`, `height_m`) with a new exact sin/cos base.
+    /// The anchor at (`lat_rad`, `height_m`): its sin/cos by angle addition
+    /// from an exact `sin_cos` at most 1e-4 rad (640 m) away, else a new base.
     #[cold]
     #[inline(never)]
     fn rebase(&mut self, lat_rad: f64, height_m: f64) -> EarthLin {
-        let (sin, cos) = lat_rad.sin_cos();
-        self.sin_cos_base = (lat_rad, sin, cos);
+        let (lat_b, sin_b, cos_b) = self.sin_cos_base;
+        let d = lat_rad - lat_b;
+        let (sin, cos) = if d.abs() < SIN_COS_ADD_MAX_RAD {
+            sin_cos_add(sin_b, cos_b, d)
+        } else {
+            let (sin, cos) = lat_rad.sin_cos();
+            self.sin_cos_base = (lat_rad, sin, cos);
+            (sin, cos)
+        };
         EarthLin::from_sin_cos(lat_rad, height_m, sin, cos)
     }
 
@@ -534,34 +537,13 @@ impl Strapdown {
         } else {
             s.vel_enu_m_s.norm()
         };
-        // The next step's anchor at its predicted mid position (this step's
-        // start plus 1.5 times the previous step's change), computed here,
-        // off this step's critical path.
-        let lat_n = lat + 1.5 * (lat - self.last_lat_h.0);
-        let h_n = h + 1.5 * (h - self.last_lat_h.1);
-        let (lat_b, sin_b, cos_b) = self.sin_cos_base;
-        let d = lat_n - lat_b;
-        let next = if d.abs() < SIN_COS_ADD_MAX_RAD {
-            let (sin, cos) = sin_cos_add(sin_b, cos_b, d);
-            EarthLin::from_sin_cos(lat_n, h_n, sin, cos)
-        } else {
-            self.rebase(lat_n, h_n)
-        };
-        // This step's terms from the anchor (the start ~½ interval away, the
-        // mid position within rounding), or evaluated here if out of range.
-        // The predictor takes the anchor's terms as they are: they differ from
-        // those at the start by ~1e-9 relative (½ interval), which moves the
-        // predicted velocity by ~1e-10 m/s and the corrected step by ~1e-17.
-        let fallback;
-        let (e0, lin) = if self.earth.eval(lat, h).is_some() {
-            (self.earth.at, &self.earth)
-        } else {
-            fallback = earth_lin_cold(lat, h);
-            (fallback.at, &fallback)
-        };
-        self.state = forward_with(&s, self.prev.as_ref(), cur, &e0, lin);
-        self.earth = next;
-        self.last_lat_h = (lat, h);
+        // A new anchor once the start has used half the anchor's range, so
+        // that the step's mid position (< 2 cm on) is inside it too: every
+        // 20 steps or so at 3 m/s northward, rarely otherwise.
+        if !self.earth.within(lat, h, 0.5) {
+            self.earth = self.rebase(lat, h);
+        }
+        self.state = forward_with(&s, self.prev.as_ref(), cur, &self.earth);
         let v1 = self.state.vel_enu_m_s.norm();
         self.speed = (self.state.vel_enu_m_s, v1);
         self.distance_m += 0.5 * (v0 + v1) * cur.dt_s;
