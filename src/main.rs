@@ -99,6 +99,10 @@ enum Command {
         /// merged), `odometer` (no markers), `none` (free inertial from the alignment).
         #[arg(long, value_enum, default_value = "full")]
         aiding: pignav::pipeline::process::Aiding,
+        /// The odometer corrects the SINS as `velocity` (zIV, 24 error states) or as
+        /// `position` (zIII: the odometric point dead-reckoned with the SINS attitude, 27).
+        #[arg(long, value_enum, default_value = "velocity")]
+        odometer: pignav::filter::ekf::OdometerMode,
         /// Also write the forward and backward solutions (/nav/forward, /nav/backward).
         #[arg(long)]
         diagnostics: bool,
@@ -379,6 +383,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             markers,
             output,
             aiding,
+            odometer,
             diagnostics,
             calibration,
             strict,
@@ -403,6 +408,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             let opts = pignav::pipeline::process::ProcessOptions {
                 aiding,
+                odometer,
                 diagnostics,
                 cross_validate,
                 pass_time_sigma_s,

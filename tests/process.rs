@@ -170,3 +170,22 @@ fn bad_inputs_are_clear_errors() {
         "an unknown aiding mode is a usage error"
     );
 }
+
+#[test]
+fn an_unknown_odometer_mode_is_a_usage_error_naming_the_modes() {
+    // Exit 2 like `--aiding bogus`: the contract's usage-error status.
+    let r = pignav(&[
+        "process",
+        "/nonexistent.mcap",
+        "--markers",
+        "/nonexistent.csv",
+        "--odometer",
+        "bogus",
+    ]);
+    assert_eq!(r.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        e.contains("'bogus'") && e.contains("--odometer") && e.contains("velocity, position"),
+        "{e}"
+    );
+}

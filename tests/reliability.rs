@@ -810,6 +810,36 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
     );
 }
 
+#[test]
+// The same gap with the odometer as position (zIII): the odometric point is
+// carried across it with the held attitude, then the run goes on.
+fn odometer_as_position_navigates_across_an_imu_gap() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("gap.mcap");
+    let dep = departure_ns();
+    let long = (dep + 40_000_000_000, dep + 100_000_000_000);
+    rewrite_imu(&run(), &f, |s| !(long.0..long.1).contains(&s.timestamp_ns));
+    let out = tmp.path().join("o.mcap");
+    assert_ok(&process(&f, &out, &["--odometer", "position"]));
+    let nav = smoothed(&out);
+    let clean = smoothed(clean_output());
+    let (a, b) = (nav.last().unwrap(), clean.last().unwrap());
+    assert_eq!(a.timestamp_ns, b.timestamp_ns);
+    let d = a.distance_m - b.distance_m;
+    assert!(d.abs() < 5.0, "distance off by {d} m");
+    // Printed, not bounded: as with the velocity mode (the test above), a bend
+    // turned inside the gap leaves a cross-track error of tens of metres or
+    // more for the markers to remove (issue 9 note).
+    let e = pignav::earth::enu_from(
+        &pignav::earth::Geodetic::from_deg(b.latitude_deg, b.longitude_deg, b.height_m),
+        &pignav::earth::Geodetic::from_deg(a.latitude_deg, a.longitude_deg, a.height_m),
+    );
+    eprintln!(
+        "60 s IMU gap, odometer as position: chainage off {d:.2} m, end {:.1} m from the clean run's",
+        e.norm()
+    );
+}
+
 // ------------------------------------------------------------ 5. value faults
 
 #[test]

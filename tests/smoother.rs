@@ -482,3 +482,46 @@ fn an_ungated_blunder_stands_out_at_its_chainage() {
         .count();
     assert_eq!(flagged, 0);
 }
+
+#[test]
+fn odometer_as_position_is_accurate_consistent_and_named_in_the_metadata() {
+    let tmp = tempfile::tempdir().unwrap();
+    let survey = fixture("markers.csv");
+    let out = tmp.path().join("pos.mcap");
+    // --strict: exits 1 if the innovations (zIII included) are inconsistent.
+    process(&survey, &out, &["--odometer", "position", "--strict"]);
+    let e = evaluate(&out, &survey);
+    // The same guard as the velocity mode's (about three survey sigmas; today
+    // H80 ≈ 0.14 m, V80 ≈ 0.08 m against 0.12 / 0.09 m with --odometer velocity).
+    let h80 = e["horizontal_m"]["p80"].as_f64().unwrap();
+    let v80 = e["vertical_m"]["p80"].as_f64().unwrap();
+    eprintln!("fixture, odometer as position: H80 {h80:.3} m, V80 {v80:.3} m");
+    assert!(h80 < 0.3 && v80 < 0.3, "H80 {h80} V80 {v80}");
+    let meta = |p: &Path| {
+        pignav::io::read_metadata(p, "pignav.processing")
+            .unwrap()
+            .unwrap()["odometer"]
+            .clone()
+    };
+    assert_eq!(meta(&out), "position");
+    let w: Vec<pignav::msg::InnovationWindow> =
+        IndexedMessages::open(&out, &["/nav/innovations"], None, Order::Forward)
+            .unwrap()
+            .map(|m| m.unwrap().decode().unwrap())
+            .collect();
+    for pass in ["forward", "backward"] {
+        assert!(
+            w.iter()
+                .any(|w| w.measurement == "odometer_position" && w.pass == pass),
+            "no {pass} odometer_position window"
+        );
+        assert!(
+            !w.iter()
+                .any(|w| w.measurement == "odometer_velocity" && w.pass == pass),
+            "zIV applied in position mode"
+        );
+    }
+    let vel = tmp.path().join("vel.mcap");
+    process(&survey, &vel, &[]);
+    assert_eq!(meta(&vel), "velocity");
+}

@@ -9,12 +9,19 @@
 //! into the navigation state and the compensation, and the error state is
 //! zeroed (Groves §14.1.1, closed-loop). The covariance is propagated every
 //! `cov_period_s` with F linearized at the current state.
+//!
+//! The odometer corrects the SINS as velocity (zIV, [`Ekf::update_odometer`],
+//! 24 error states) or, with [`FilterConfig::odometer`] = position, as
+//! position (zIII, [`Ekf::update_odometer_position`]): 27 states, the last
+//! three the error of the odometric point the filter dead-reckons beside the
+//! SINS (model.rs). The state dimension is a const generic of the covariance
+//! and of the model, so the velocity mode keeps its 24-state cost.
 
 use nalgebra::{Matrix3, RowSVector, SMatrix, SVector, UnitQuaternion, Vector3};
 
 use super::model::{
-    self, ATT, BA_CONST, BA_GM, BG_CONST, BG_GM, Linearization, N, ODO_MIS, ODO_SCALE, POS,
-    SensorClass, StateVec, VEL,
+    self, ATT, BA_CONST, BA_GM, BG_CONST, BG_GM, Linearization, N, N_DR, ODO_MIS, ODO_POS,
+    ODO_SCALE, POS, SensorClass, StateVec, VEL,
 };
 use super::ud::UdCovariance;
 use crate::earth::{Geodetic, meridian_radius_m, prime_vertical_radius_m};
@@ -27,6 +34,32 @@ pub const GAP_VELOCITY_RW_M_S_SQRT_S: f64 = 0.05;
 
 /// Attitude uncertainty a gap adds per metre of path (rad/m), see [`Ekf::bridge`].
 pub const GAP_TURN_RAD_PER_M: f64 = 0.01;
+
+/// 1σ of the odometer-as-position measurement (zIII) beyond the modelled
+/// δr_odo, m: the wheels' contact path against the axis, timing.
+pub const ODOMETER_POSITION_SIGMA_M: f64 = 0.01;
+
+/// How the odometer corrects the SINS (mission brief, "Estimation problem").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OdometerMode {
+    /// zIV: window-mean body velocity against path length / window time,
+    /// with the non-holonomic constraint; 24 error states.
+    #[default]
+    Velocity,
+    /// zIII: SINS position against the odometric point dead-reckoned with the
+    /// SINS attitude; 27 error states (δr_odo appended).
+    Position,
+}
+
+impl OdometerMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            OdometerMode::Velocity => "velocity",
+            OdometerMode::Position => "position",
+        }
+    }
+}
 
 /// Direction of time of one filter pass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -52,6 +85,10 @@ pub struct FilterConfig {
     pub zupt_sigma_m_s: f64,
     /// Chi-square gate for 3-component position fixes (99.9 %, 3 dof).
     pub gate_chi2_3dof: f64,
+    /// The odometer as velocity (zIV, 24 states) or as position (zIII, 27).
+    pub odometer: OdometerMode,
+    /// With the odometer as position, also apply the non-holonomic rows.
+    pub position_nhc: bool,
 }
 
 impl Default for FilterConfig {
@@ -62,6 +99,8 @@ impl Default for FilterConfig {
             nhc_sigma_m_s: 0.015,
             zupt_sigma_m_s: 0.002,
             gate_chi2_3dof: 16.266,
+            odometer: OdometerMode::Velocity,
+            position_nhc: true,
         }
     }
 }
@@ -91,12 +130,31 @@ pub struct Innovation<const M: usize> {
     pub accepted: bool,
 }
 
+/// Per-component NIS sums Σ ν²/S of one odometer-as-position update.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OdometerPositionNis {
+    /// The three zIII components.
+    pub position: f64,
+    /// The two non-holonomic rows, when applied.
+    pub non_holonomic: Option<f64>,
+}
+
+/// The error-state covariance: [`N`] states with the odometer as velocity,
+/// [`N_DR`] with it as position (the velocity mode keeps its 24-state cost).
+// Two filters live per run, inline (no pointer chase on the hot path).
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug)]
+enum Covariance {
+    Velocity(UdCovariance<N>),
+    Position(UdCovariance<N_DR>),
+}
+
 /// The filter: mechanization, covariance, sensor compensation.
 #[derive(Clone, Debug)]
 pub struct Ekf {
     pub state: NavState,
     pub direction: Direction,
-    pub p: UdCovariance<N>,
+    p: Covariance,
     cfg: FilterConfig,
     prev: Option<ImuIncrement>,
     /// Compensation: gyro and accelerometer bias (constant and Gauss–Markov parts).
@@ -115,10 +173,94 @@ pub struct Ekf {
     odo_dt_s: f64,
     /// Path length integrated from the odometer, m.
     pub distance_m: f64,
+    /// Odometer as position: the odometric point M'' and, over the current
+    /// odometer window, ∫ C_b^n a(μ̂) dt (its mean direction of travel).
+    pub odo_point: Geodetic,
+    odo_axis_n: Vector3<f64>,
 }
 
-fn put_row<const M: usize>(h: &SMatrix<f64, M, N>, i: usize) -> RowSVector<f64, N> {
+fn put_row<const M: usize, const S: usize>(h: &SMatrix<f64, M, S>, i: usize) -> RowSVector<f64, S> {
     h.row(i).into_owned()
+}
+
+/// `pos` moved by −d (ENU m): the closed-loop position correction.
+fn corrected(pos: &Geodetic, d: &Vector3<f64>) -> Geodetic {
+    let rm = meridian_radius_m(pos.lat_rad) + pos.height_m;
+    let rn = prime_vertical_radius_m(pos.lat_rad) + pos.height_m;
+    Geodetic {
+        lat_rad: pos.lat_rad - d[1] / rm,
+        lon_rad: pos.lon_rad - d[0] / (rn * pos.lat_rad.cos()),
+        height_m: pos.height_m - d[2],
+    }
+}
+
+/// One Thornton time update of S states over `dt` (see [`Ekf::covariance_step`]).
+fn time_step<const S: usize>(
+    p: &mut UdCovariance<S>,
+    lin: &Linearization,
+    class: &SensorClass,
+    direction: Direction,
+    dt: f64,
+) -> Result<(), super::UdError> {
+    let f = model::dynamics::<S>(lin, class);
+    let phi = match direction {
+        Direction::Forward => model::transition(&f, dt),
+        Direction::Backward => {
+            // Reverse-time error dynamics −F for the navigation errors; a
+            // stationary Gauss–Markov bias is time-reversible, so its
+            // blocks keep their decay e^{−Δt/τ} backward too.
+            let mut fb = -f;
+            for i in [BG_GM, BA_GM] {
+                for j in 0..3 {
+                    fb[(i + j, i + j)] = f[(i + j, i + j)];
+                }
+            }
+            model::transition(&fb, dt)
+        }
+    };
+    let q = model::process_noise::<S>(class, dt);
+    p.time_update(&phi, &q)
+}
+
+/// Sequential scalar updates of S states, gated; returns the innovation and,
+/// when accepted, the estimated error vector.
+fn update_with<const M: usize, const S: usize>(
+    p: &mut UdCovariance<S>,
+    h: &SMatrix<f64, M, S>,
+    r_diag: &SVector<f64, M>,
+    y: &SVector<f64, M>,
+    gate: Gate,
+) -> Result<(Innovation<M>, Option<SVector<f64, S>>), super::UdError> {
+    let mut s_diag = SVector::<f64, M>::zeros();
+    for i in 0..M {
+        s_diag[i] = p.innovation_variance(&put_row(h, i), r_diag[i]);
+    }
+    // Gate on the full innovation covariance H P Hᵀ + R.
+    let pc = p.covariance();
+    let s_full = h * pc * h.transpose() + SMatrix::<f64, M, M>::from_diagonal(r_diag);
+    let nis = s_full
+        .cholesky()
+        .map(|c| y.dot(&c.solve(y)))
+        .unwrap_or(f64::INFINITY);
+    let accepted = match gate {
+        Gate::None => true,
+        Gate::Chi2(g) => nis <= g,
+        Gate::Decided(a) => a,
+    };
+    let dx = if accepted {
+        let mut dx = SVector::<f64, S>::zeros();
+        p.update_vector(&mut dx, h, r_diag, y)?;
+        Some(dx)
+    } else {
+        None
+    };
+    let inn = Innovation {
+        y: *y,
+        s_diag,
+        nis,
+        accepted,
+    };
+    Ok((inn, dx))
 }
 
 impl Ekf {
@@ -128,10 +270,28 @@ impl Ekf {
         direction: Direction,
         cfg: FilterConfig,
     ) -> Option<Self> {
+        let p = match cfg.odometer {
+            OdometerMode::Velocity => Covariance::Velocity(UdCovariance::from_diagonal(variances)?),
+            OdometerMode::Position => {
+                // The odometric point starts at the SINS position: δr_odo = δr,
+                // fully correlated (plus 1 mm² to keep P positive definite).
+                let mut p = SMatrix::<f64, N_DR, N_DR>::zeros();
+                for i in 0..N {
+                    p[(i, i)] = variances[i];
+                }
+                for i in 0..3 {
+                    let v = variances[POS + i];
+                    p[(ODO_POS + i, ODO_POS + i)] = v + 1e-6;
+                    p[(POS + i, ODO_POS + i)] = v;
+                    p[(ODO_POS + i, POS + i)] = v;
+                }
+                Covariance::Position(UdCovariance::from_covariance(&p)?)
+            }
+        };
         Some(Self {
             state,
             direction,
-            p: UdCovariance::from_diagonal(variances)?,
+            p,
             cfg,
             prev: None,
             gyro_bias_rad_s: Vector3::zeros(),
@@ -145,11 +305,22 @@ impl Ekf {
             odo_disp_b_m: Vector3::zeros(),
             odo_dt_s: 0.0,
             distance_m: 0.0,
+            odo_point: state.pos,
+            odo_axis_n: Vector3::zeros(),
         })
     }
 
     pub fn config(&self) -> &FilterConfig {
         &self.cfg
+    }
+
+    /// The odometer axis a(μ̂) = (1, μ̂_z, −μ̂_y) in the body.
+    fn odo_axis_b(&self) -> Vector3<f64> {
+        Vector3::new(1.0, self.odo_mis_rad.1, -self.odo_mis_rad.0)
+    }
+
+    fn position_mode(&self) -> bool {
+        matches!(self.p, Covariance::Position(_))
     }
 
     /// The IMU sample with the current bias estimates removed.
@@ -174,11 +345,16 @@ impl Ekf {
         let c = self.compensate(cur);
         let p = prev.map(|p| self.compensate(p));
         let v0_b = self.state.att.inverse() * self.state.vel_enu_m_s;
+        let att0 = self.state.att;
         self.state = match self.direction {
             Direction::Forward => step_forward(&self.state, p.as_ref(), &c),
             Direction::Backward => step_backward(&self.state, p.as_ref(), &c),
         };
         let v1_b = self.state.att.inverse() * self.state.vel_enu_m_s;
+        if self.position_mode() {
+            let a = self.odo_axis_b();
+            self.odo_axis_n += 0.5 * (att0 * a + self.state.att * a) * c.dt_s;
+        }
         self.odo_disp_b_m += 0.5 * (v0_b + v1_b) * c.dt_s;
         self.odo_dt_s += c.dt_s;
         self.cov_dt_s += c.dt_s;
@@ -217,9 +393,15 @@ impl Ekf {
         let v = self.state.vel_enu_m_s;
         let v_b = self.state.att.inverse() * v;
         let start = self.state.pos;
+        let axis_n = self.state.att * self.odo_axis_b();
+        // The odometric point rides the held attitude too: its lateral error
+        // after a path s is up to the pipe's turn, 1σ min(κ s²/2, 0.5 s), κ =
+        // GAP_TURN_RAD_PER_M, added step by step (odometer as position).
+        let dr_sigma = |s: f64| (0.5 * GAP_TURN_RAD_PER_M * s * s).min(0.5 * s);
         for k in 1..=steps {
             self.state.pos = crate::earth::geodetic_at_enu(&start, &(sign * v * h * k as f64));
             self.odo_disp_b_m += v_b * h;
+            self.odo_axis_n += axis_n * h;
             self.odo_dt_s += h;
             self.cov_dt_s = h;
             self.cov_dv_b = self.state.att.inverse()
@@ -230,14 +412,9 @@ impl Ekf {
             for i in 0..3 {
                 q[VEL + i] = GAP_VELOCITY_RW_M_S_SQRT_S.powi(2) * h;
             }
-            self.p
-                .time_update(&model::StateMat::identity(), &q)
-                .map_err(|e| {
-                    anyhow::anyhow!(
-                        "covariance across the gap at t={} ns: {e:?}",
-                        self.state.t_ns
-                    )
-                })?;
+            let s = v.norm() * h;
+            let q_dr = dr_sigma(s * k as f64).powi(2) - dr_sigma(s * (k - 1) as f64).powi(2);
+            self.add_noise(&q, q_dr)?;
             self.gyro_gm_rad_s *= (-h / self.cfg.class.gyro_gm_tau_s).exp();
             self.accel_gm_m_s2 *= (-h / self.cfg.class.accel_gm_tau_s).exp();
         }
@@ -251,17 +428,32 @@ impl Ekf {
         for i in 0..3 {
             q[ATT + i] = turn_rad.powi(2);
         }
-        self.p
-            .time_update(&model::StateMat::identity(), &q)
-            .map_err(|e| {
-                anyhow::anyhow!(
-                    "covariance across the gap at t={} ns: {e:?}",
-                    self.state.t_ns
-                )
-            })?;
+        self.add_noise(&q, 0.0)?;
         self.state.t_ns = t_ns;
         self.prev = None;
         Ok(())
+    }
+
+    /// P += diag(q) on the first N states and q_dr_m2 on each δr_odo axis
+    /// (position mode only): the gap's random walks.
+    fn add_noise(&mut self, q: &StateVec, q_dr_m2: f64) -> anyhow::Result<()> {
+        let r = match &mut self.p {
+            Covariance::Velocity(p) => p.time_update(&model::StateMat::identity(), q),
+            Covariance::Position(p) => {
+                let mut q27 = SVector::<f64, N_DR>::zeros();
+                q27.fixed_rows_mut::<N>(0).copy_from(q);
+                for i in 0..3 {
+                    q27[ODO_POS + i] = q_dr_m2;
+                }
+                p.time_update(&SMatrix::identity(), &q27)
+            }
+        };
+        r.map_err(|e| {
+            anyhow::anyhow!(
+                "covariance across the gap at t={} ns: {e:?}",
+                self.state.t_ns
+            )
+        })
     }
 
     fn linearization(&self, f_b_m_s2: &Vector3<f64>) -> Linearization {
@@ -275,24 +467,12 @@ impl Ekf {
             return Ok(());
         }
         let lin = self.linearization(&(self.cov_dv_b / dt));
-        let f = model::dynamics(&lin, &self.cfg.class);
-        let phi = match self.direction {
-            Direction::Forward => model::transition(&f, dt),
-            Direction::Backward => {
-                // Reverse-time error dynamics −F for the navigation errors; a
-                // stationary Gauss–Markov bias is time-reversible, so its
-                // blocks keep their decay e^{−Δt/τ} backward too.
-                let mut fb = -f;
-                for i in [BG_GM, BA_GM] {
-                    for j in 0..3 {
-                        fb[(i + j, i + j)] = f[(i + j, i + j)];
-                    }
-                }
-                model::transition(&fb, dt)
-            }
-        };
-        let q = model::process_noise(&self.cfg.class, dt);
-        self.p.time_update(&phi, &q).map_err(|e| {
+        let (class, dir) = (&self.cfg.class, self.direction);
+        match &mut self.p {
+            Covariance::Velocity(p) => time_step(p, &lin, class, dir, dt),
+            Covariance::Position(p) => time_step(p, &lin, class, dir, dt),
+        }
+        .map_err(|e| {
             anyhow::anyhow!("covariance time update at t={} ns: {e:?}", self.state.t_ns)
         })?;
         self.cov_dt_s = 0.0;
@@ -302,15 +482,13 @@ impl Ekf {
 
     /// Applies an estimated error vector to the navigation state and the
     /// compensation (closed loop); the caller's estimate is then zero.
-    fn feedback(&mut self, dx: &StateVec) {
+    fn feedback<const S: usize>(&mut self, dx: &SVector<f64, S>) {
         let s = &mut self.state;
-        let rm = meridian_radius_m(s.pos.lat_rad) + s.pos.height_m;
-        let rn = prime_vertical_radius_m(s.pos.lat_rad) + s.pos.height_m;
-        s.pos = Geodetic {
-            lat_rad: s.pos.lat_rad - dx[POS + 1] / rm,
-            lon_rad: s.pos.lon_rad - dx[POS] / (rn * s.pos.lat_rad.cos()),
-            height_m: s.pos.height_m - dx[POS + 2],
-        };
+        s.pos = corrected(&s.pos, &dx.fixed_rows::<3>(POS).into());
+        if S >= N_DR {
+            // The odometric point is corrected like the SINS (closed loop).
+            self.odo_point = corrected(&self.odo_point, &dx.fixed_rows::<3>(ODO_POS).into());
+        }
         s.vel_enu_m_s -= Vector3::from(dx.fixed_rows::<3>(VEL));
         // C_true = (I + [φ×]) C_est: a nav-frame rotation by +φ.
         let phi: Vector3<f64> = dx.fixed_rows::<3>(ATT).into();
@@ -333,35 +511,30 @@ impl Ekf {
         y: &SVector<f64, M>,
         gate: Gate,
     ) -> anyhow::Result<Innovation<M>> {
-        let mut s_diag = SVector::<f64, M>::zeros();
-        for i in 0..M {
-            s_diag[i] = self.p.innovation_variance(&put_row(h, i), r_diag[i]);
+        match &mut self.p {
+            Covariance::Velocity(p) => {
+                let r = update_with(p, h, r_diag, y, gate);
+                self.finish_update(r)
+            }
+            Covariance::Position(p) => {
+                let r = update_with(p, &model::widen::<M, N_DR>(h), r_diag, y, gate);
+                self.finish_update(r)
+            }
         }
-        // Gate on the full innovation covariance H P Hᵀ + R.
-        let p = self.p.covariance();
-        let s_full = h * p * h.transpose() + SMatrix::<f64, M, M>::from_diagonal(r_diag);
-        let nis = s_full
-            .cholesky()
-            .map(|c| y.dot(&c.solve(y)))
-            .unwrap_or(f64::INFINITY);
-        let accepted = match gate {
-            Gate::None => true,
-            Gate::Chi2(g) => nis <= g,
-            Gate::Decided(a) => a,
-        };
-        if accepted {
-            let mut dx = StateVec::zeros();
-            self.p.update_vector(&mut dx, h, r_diag, y).map_err(|e| {
-                anyhow::anyhow!("measurement update at t={} ns: {e:?}", self.state.t_ns)
-            })?;
+    }
+
+    /// Feeds an accepted update's estimate back (see [`Self::update`]).
+    fn finish_update<const M: usize, const S: usize>(
+        &mut self,
+        r: Result<(Innovation<M>, Option<SVector<f64, S>>), super::UdError>,
+    ) -> anyhow::Result<Innovation<M>> {
+        let (inn, dx) = r.map_err(|e| {
+            anyhow::anyhow!("measurement update at t={} ns: {e:?}", self.state.t_ns)
+        })?;
+        if let Some(dx) = dx {
             self.feedback(&dx);
         }
-        Ok(Innovation {
-            y: *y,
-            s_diag,
-            nis,
-            accepted,
-        })
+        Ok(inn)
     }
 
     /// Odometer as velocity (zIV) with the non-holonomic constraint, over the
@@ -400,12 +573,104 @@ impl Ekf {
         self.update(&h, &r, &y, Gate::None).map(Some)
     }
 
+    /// Odometer as position (zIII, mission brief), closing the window since
+    /// the previous odometer update at the odometer sample time `t_ns`: the
+    /// odometric point advances by C_b^n a(μ̂) `ds_m` / (1 + k̂) (the window's
+    /// mean axis, ± by the direction of time), then z = r_sins − r_odo (ENU
+    /// m, the SINS taken back to `t_ns` with its velocity). `ds_sigma_m` (1σ
+    /// of the path) and the non-holonomic noise over the window enter δr_odo
+    /// as random walks, along and across the axis. With `position_nhc` the
+    /// non-holonomic rows of zIV are applied in the same update.
+    pub fn update_odometer_position(
+        &mut self,
+        t_ns: u64,
+        ds_m: f64,
+        ds_sigma_m: f64,
+    ) -> anyhow::Result<Option<OdometerPositionNis>> {
+        let t = self.odo_dt_s;
+        if t <= 0.0 || !self.position_mode() {
+            return Ok(None);
+        }
+        let sign = match self.direction {
+            Direction::Forward => 1.0,
+            Direction::Backward => -1.0,
+        };
+        self.distance_m += sign * ds_m;
+        let ds_c = ds_m / (1.0 + self.odo_scale);
+        let axis_n = self.odo_axis_n / t;
+        self.odo_point = crate::earth::geodetic_at_enu(&self.odo_point, &(sign * ds_c * axis_n));
+        let c = self.state.dcm();
+        // Random walks of δr_odo over the window (G = [u, C e_y, C e_z]).
+        let u = if axis_n.norm() > 0.0 {
+            axis_n.normalize()
+        } else {
+            c.column(0).into_owned()
+        };
+        let mut g = SMatrix::<f64, N_DR, 3>::zeros();
+        g.fixed_view_mut::<3, 1>(ODO_POS, 0).copy_from(&u);
+        g.fixed_view_mut::<3, 1>(ODO_POS, 1).copy_from(&c.column(1));
+        g.fixed_view_mut::<3, 1>(ODO_POS, 2).copy_from(&c.column(2));
+        let lateral_m = self.cfg.nhc_sigma_m_s * t;
+        let q = Vector3::new(ds_sigma_m.powi(2), lateral_m.powi(2), lateral_m.powi(2));
+        if let Covariance::Position(p) = &mut self.p {
+            p.time_update_g(&SMatrix::identity(), &g, &q).map_err(|e| {
+                anyhow::anyhow!("odometric point noise at t={} ns: {e:?}", self.state.t_ns)
+            })?;
+        }
+        let lag_s = (t_ns as f64 - self.state.t_ns as f64) * 1e-9;
+        let y3 = crate::earth::enu_from(&self.odo_point, &self.state.pos)
+            + self.state.vel_enu_m_s * lag_s;
+        let r3 = ODOMETER_POSITION_SIGMA_M.powi(2);
+        let h3 = model::odometer_position_h();
+        let v_ins_b = self.odo_disp_b_m / t;
+        let speed = ds_c / t;
+        let (mu_y, mu_z) = self.odo_mis_rad;
+        self.odo_disp_b_m = Vector3::zeros();
+        self.odo_dt_s = 0.0;
+        self.odo_axis_n = Vector3::zeros();
+        let nis = |y: f64, s: f64| y * y / s;
+        let Covariance::Position(p) = &mut self.p else {
+            return Ok(None);
+        };
+        if self.cfg.position_nhc {
+            let y2 = v_ins_b - speed * Vector3::new(1.0, mu_z, -mu_y);
+            let hv: SMatrix<f64, 3, N_DR> = model::widen(&model::odometer_velocity_h(
+                &c,
+                &self.state.vel_enu_m_s,
+                speed,
+            ));
+            let mut h = SMatrix::<f64, 5, N_DR>::zeros();
+            h.fixed_view_mut::<3, N_DR>(0, 0).copy_from(&h3);
+            h.fixed_view_mut::<2, N_DR>(3, 0)
+                .copy_from(&hv.fixed_view::<2, N_DR>(1, 0));
+            let nhc = self.cfg.nhc_sigma_m_s.powi(2);
+            let r = SVector::<f64, 5>::from([r3, r3, r3, nhc, nhc]);
+            let y = SVector::<f64, 5>::from([y3.x, y3.y, y3.z, y2.y, y2.z]);
+            let res = update_with(p, &h, &r, &y, Gate::None);
+            let inn = self.finish_update(res)?;
+            let n: [f64; 5] = std::array::from_fn(|i| nis(inn.y[i], inn.s_diag[i]));
+            Ok(Some(OdometerPositionNis {
+                position: n[0] + n[1] + n[2],
+                non_holonomic: Some(n[3] + n[4]),
+            }))
+        } else {
+            let r = SVector::<f64, 3>::repeat(r3);
+            let res = update_with(p, &h3, &r, &y3, Gate::None);
+            let inn = self.finish_update(res)?;
+            Ok(Some(OdometerPositionNis {
+                position: (0..3).map(|i| nis(inn.y[i], inn.s_diag[i])).sum(),
+                non_holonomic: None,
+            }))
+        }
+    }
+
     /// Zero velocity while the tool stands still.
     pub fn update_zero_velocity(&mut self) -> anyhow::Result<Innovation<3>> {
         let y = self.state.vel_enu_m_s;
         let r = SVector::<f64, 3>::repeat(self.cfg.zupt_sigma_m_s.powi(2));
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
+        self.odo_axis_n = Vector3::zeros();
         self.update(&model::zero_velocity_h(), &r, &y, Gate::None)
     }
 
@@ -431,8 +696,7 @@ impl Ekf {
     pub fn position_covariance(&mut self) -> anyhow::Result<Matrix3<f64>> {
         self.covariance_step()?;
         Ok(self
-            .p
-            .covariance()
+            .nav_covariance()
             .fixed_view::<3, 3>(POS, POS)
             .into_owned())
     }
@@ -470,15 +734,18 @@ impl Ekf {
     /// Covariance of the navigation errors (δr ENU m, δv m/s, φ rad): the
     /// block the forward–backward merge combines.
     pub fn nav_covariance(&self) -> SMatrix<f64, 9, 9> {
-        self.p
-            .covariance()
-            .fixed_view::<9, 9>(POS, POS)
-            .into_owned()
+        match &self.p {
+            Covariance::Velocity(p) => p.covariance().fixed_view::<9, 9>(POS, POS).into_owned(),
+            Covariance::Position(p) => p.covariance().fixed_view::<9, 9>(POS, POS).into_owned(),
+        }
     }
 
     /// 1σ position (E, N, U, m) and attitude (about E, N, U, rad) uncertainty.
     pub fn sigmas(&self) -> (Vector3<f64>, Vector3<f64>) {
-        let d = self.p.diagonal_variances();
+        let d: SVector<f64, 9> = match &self.p {
+            Covariance::Velocity(p) => p.diagonal_variances().fixed_rows::<9>(0).into_owned(),
+            Covariance::Position(p) => p.diagonal_variances().fixed_rows::<9>(0).into_owned(),
+        };
         (
             Vector3::new(d[POS], d[POS + 1], d[POS + 2]).map(f64::sqrt),
             Vector3::new(d[ATT], d[ATT + 1], d[ATT + 2]).map(f64::sqrt),

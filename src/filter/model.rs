@@ -19,6 +19,16 @@
 //! - δv̇ = [f^n×] φ − [(2ω_ie + ω_en)×] δv + (2γ/R) δr_U e_U + C_b^n δb_a
 //! - φ̇ = −[ω_in×] φ − C_b^n δb_g
 //! - δḃ_const = 0, δḃ_gm = −δb_gm / τ + w
+//!
+//! With the odometer as position (zIII, mission brief) three more states,
+//! [`ODO_POS`]..[`N_DR`], hold δr_odo = r_odo − r_true (ENU m), the error of
+//! the odometric point M'' dead-reckoned with the SINS attitude,
+//! ṙ_odo = C_est a(μ̂) ṡ_meas / (1 + k̂), a(μ) = (1, μ_z, −μ_y). With
+//! C_est = (I − [φ×]) C, ṡ_meas / (1 + k̂) = (1 + δk) ṡ and the true motion
+//! C a(μ̂ + δμ) ṡ, to first order (v^n = C a ṡ):
+//! - δṙ_odo = [v^n×] φ + δk v^n − ṡ C_b^n (0, δμ_z, −δμ_y)
+//!
+//! The first [`N`] states keep their indices in both state vectors.
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -40,6 +50,10 @@ pub const BA_CONST: usize = 15;
 pub const BA_GM: usize = 18;
 pub const ODO_SCALE: usize = 21;
 pub const ODO_MIS: usize = 22;
+/// Odometric dead-reckoning position error δr_odo (odometer as position only).
+pub const ODO_POS: usize = 24;
+/// Number of error states with the odometer as position (zIII).
+pub const N_DR: usize = 27;
 
 pub type StateVec = SVector<f64, N>;
 pub type StateMat = SMatrix<f64, N, N>;
@@ -104,6 +118,8 @@ impl Default for SensorClass {
 pub struct Linearization {
     /// Body-to-ENU attitude.
     pub c_bn: Matrix3<f64>,
+    /// Velocity in ENU, m/s.
+    pub v_n_m_s: Vector3<f64>,
     /// Specific force in ENU, m/s².
     pub f_n_m_s2: Vector3<f64>,
     /// Earth rate and transport rate in ENU, rad/s.
@@ -120,6 +136,7 @@ impl Linearization {
         let c_bn = s.dcm();
         Self {
             c_bn,
+            v_n_m_s: s.vel_enu_m_s,
             f_n_m_s2: c_bn * f_b_m_s2,
             w_ie_n_rad_s: earth_rate_enu_rad_s(s.pos.lat_rad),
             w_en_n_rad_s: transport_rate_enu_rad_s(&s.pos, &s.vel_enu_m_s),
@@ -131,13 +148,14 @@ impl Linearization {
     }
 }
 
-fn put(f: &mut StateMat, r: usize, c: usize, m: &Matrix3<f64>) {
+fn put<const S: usize>(f: &mut SMatrix<f64, S, S>, r: usize, c: usize, m: &Matrix3<f64>) {
     f.fixed_view_mut::<3, 3>(r, c).copy_from(m);
 }
 
-/// The continuous dynamics matrix F of the module docs.
-pub fn dynamics(lin: &Linearization, class: &SensorClass) -> StateMat {
-    let mut f = StateMat::zeros();
+/// The continuous dynamics matrix F of the module docs, for S = [`N`] or
+/// S = [`N_DR`] states (the latter with the δr_odo rows).
+pub fn dynamics<const S: usize>(lin: &Linearization, class: &SensorClass) -> SMatrix<f64, S, S> {
+    let mut f = SMatrix::<f64, S, S>::zeros();
     put(&mut f, POS, VEL, &Matrix3::identity());
     put(&mut f, VEL, ATT, &lin.f_n_m_s2.cross_matrix());
     put(
@@ -161,21 +179,34 @@ pub fn dynamics(lin: &Linearization, class: &SensorClass) -> StateMat {
         f[(BG_GM + i, BG_GM + i)] = -1.0 / class.gyro_gm_tau_s;
         f[(BA_GM + i, BA_GM + i)] = -1.0 / class.accel_gm_tau_s;
     }
+    if S >= N_DR {
+        // δṙ_odo = [v^n×] φ + δk v^n − ṡ C_b^n (0, δμ_z, −δμ_y) (module docs),
+        // ṡ the speed along the body x axis.
+        let v = lin.v_n_m_s;
+        let speed = (lin.c_bn.transpose() * v).x;
+        put(&mut f, ODO_POS, ATT, &v.cross_matrix());
+        f.fixed_view_mut::<3, 1>(ODO_POS, ODO_SCALE).copy_from(&v);
+        f.fixed_view_mut::<3, 1>(ODO_POS, ODO_MIS)
+            .copy_from(&(speed * lin.c_bn.column(2)));
+        f.fixed_view_mut::<3, 1>(ODO_POS, ODO_MIS + 1)
+            .copy_from(&(-speed * lin.c_bn.column(1)));
+    }
     f
 }
 
 /// Transition matrix over `dt_s` to second order: Φ = I + F Δt + ½ (F Δt)²
 /// (Groves eq. 3.34 truncated; F changes slowly over the 0.1 s steps used).
-pub fn transition(f: &StateMat, dt_s: f64) -> StateMat {
+pub fn transition<const S: usize>(f: &SMatrix<f64, S, S>, dt_s: f64) -> SMatrix<f64, S, S> {
     let fdt = f * dt_s;
-    StateMat::identity() + fdt + 0.5 * fdt * fdt
+    SMatrix::<f64, S, S>::identity() + fdt + 0.5 * fdt * fdt
 }
 
 /// Diagonal of the discrete process noise over `dt_s` (Q_d ≈ Q Δt; the
 /// white noises enter velocity and attitude through C_b^n, which leaves an
 /// isotropic density unchanged). Gauss–Markov: q = 2σ²/τ (Groves eq. 14.80).
-pub fn process_noise(class: &SensorClass, dt_s: f64) -> StateVec {
-    let mut q = StateVec::zeros();
+/// The δr_odo states (S = [`N_DR`]) get theirs per odometer window (ekf.rs).
+pub fn process_noise<const S: usize>(class: &SensorClass, dt_s: f64) -> SVector<f64, S> {
+    let mut q = SVector::<f64, S>::zeros();
     for i in 0..3 {
         q[VEL + i] = class.accel_noise_m_s2_sqrt_hz.powi(2) * dt_s;
         q[ATT + i] = class.arw_rad_sqrt_s.powi(2) * dt_s;
@@ -252,6 +283,24 @@ pub fn odometer_velocity_h(
     h[(1, ODO_MIS + 1)] = speed_m_s;
     h[(2, ODO_MIS)] = -speed_m_s;
     h
+}
+
+/// Rows of H for the odometer as position (zIII): z = r_sins − r_odo in ENU
+/// m, the SINS position minus the odometric point M'', ≈ δr − δr_odo.
+pub fn odometer_position_h() -> SMatrix<f64, 3, N_DR> {
+    let mut h = SMatrix::<f64, 3, N_DR>::zeros();
+    h.fixed_view_mut::<3, 3>(0, POS)
+        .copy_from(&Matrix3::identity());
+    h.fixed_view_mut::<3, 3>(0, ODO_POS)
+        .copy_from(&-Matrix3::identity());
+    h
+}
+
+/// Rows of a measurement on the first [`N`] states, as rows on all S states.
+pub fn widen<const M: usize, const S: usize>(h: &SMatrix<f64, M, N>) -> SMatrix<f64, M, S> {
+    let mut w = SMatrix::<f64, M, S>::zeros();
+    w.fixed_view_mut::<M, N>(0, 0).copy_from(h);
+    w
 }
 
 /// Rows of H for a position fix (markers, zI): z = r_est − r_fix in ENU m.
@@ -363,7 +412,7 @@ mod tests {
             let s = truth.state;
             let inc = nominal_increment(t_ns, k, &c_true, &s.pos, &s.vel_enu_m_s);
             let lin = Linearization::at(&s, &(inc.dv_m_s / inc.dt_s));
-            phi_total = transition(&dynamics(&lin, &class), inc.dt_s) * phi_total;
+            phi_total = transition(&dynamics::<N>(&lin, &class), inc.dt_s) * phi_total;
             truth.forward(&inc);
             est.forward(&ImuIncrement {
                 dtheta_rad: inc.dtheta_rad + bg * inc.dt_s,
@@ -444,7 +493,7 @@ mod tests {
             let prev = k.checked_sub(1).map(|j| incs[j]);
             let s = truth;
             let lin = Linearization::at(&s, &(inc.dv_m_s / inc.dt_s));
-            phi_total = transition(&-dynamics(&lin, &class), inc.dt_s) * phi_total;
+            phi_total = transition(&-dynamics::<N>(&lin, &class), inc.dt_s) * phi_total;
             truth = step_backward(&truth, prev.as_ref(), inc);
             let perturb = |i: &ImuIncrement| ImuIncrement {
                 dtheta_rad: i.dtheta_rad + bg * i.dt_s,
@@ -468,6 +517,146 @@ mod tests {
         check("position", d_pos, POS);
         check("velocity", d_vel, VEL);
         check("attitude", d_att, ATT);
+    }
+
+    /// The odometric point M'' dead-reckoned for 120 s (360 m on the turning
+    /// path of [`nominal_increment`]) with the INS attitude perturbed by
+    /// φ0 and a gyro bias, the odometer by a scale error δk and an axis error
+    /// δμ (estimated μ̂ = −δμ against a true axis along body x), and started
+    /// δr_odo0 off: returns the nonlinear δr_odo at the end and the δr_odo
+    /// rows of Φ(27 states) δx0.
+    fn dead_reckoning_error(dx0: &SVector<f64, N_DR>) -> (Vector3<f64>, Vector3<f64>) {
+        let class = SensorClass::default();
+        let pos0 = Geodetic::from_deg(52.0, 48.0, 100.0);
+        let att0 = quat_from_euler(&Euler {
+            heading_rad: 0.6,
+            pitch_rad: 0.03,
+            roll_rad: 0.4,
+        });
+        let nav0 = NavState {
+            t_ns: 0,
+            pos: pos0,
+            vel_enu_m_s: att0 * Vector3::new(3.0, 0.0, 0.0),
+            att: att0,
+        };
+        let mut truth = Strapdown::new(nav0);
+        let phi0: Vector3<f64> = dx0.fixed_rows::<3>(ATT).into();
+        let bg: Vector3<f64> = dx0.fixed_rows::<3>(BG_CONST).into();
+        let (dk, mu_y, mu_z) = (dx0[ODO_SCALE], dx0[ODO_MIS], dx0[ODO_MIS + 1]);
+        let c_est0 =
+            (Matrix3::identity() - phi0.cross_matrix()) * att0.to_rotation_matrix().matrix();
+        let mut est = Strapdown::new(NavState {
+            att: UnitQuaternion::from_matrix(&c_est0),
+            ..nav0
+        });
+        let axis_est = Vector3::new(1.0, -mu_z, mu_y);
+        let mut r_odo = geodetic_at_enu(&pos0, &dx0.fixed_rows::<3>(ODO_POS).into());
+        // The true path as the model has it, along the true body x axis (the
+        // mechanized truth slips off it by ~1e-4 rad on this path).
+        let mut r_true = pos0;
+        let mut phi_total = SMatrix::<f64, N_DR, N_DR>::identity();
+        let mut c_true = *att0.to_rotation_matrix().matrix();
+        for k in 1..=12_000u64 {
+            let s = truth.state;
+            let inc = nominal_increment(k * 10_000_000, k, &c_true, &s.pos, &s.vel_enu_m_s);
+            let lin = Linearization::at(&s, &(inc.dv_m_s / inc.dt_s));
+            phi_total = transition(&dynamics::<N_DR>(&lin, &class), inc.dt_s) * phi_total;
+            let (att_before, true_before) = (est.state.att, s.att);
+            truth.forward(&inc);
+            est.forward(&ImuIncrement {
+                dtheta_rad: inc.dtheta_rad + bg * inc.dt_s,
+                ..inc
+            });
+            // The odometer reads (1 + δk) times the true path of the step.
+            let ds = enu_from(&s.pos, &truth.state.pos).norm();
+            let dir = 0.5 * (att_before * axis_est + est.state.att * axis_est);
+            r_odo = geodetic_at_enu(&r_odo, &(dir * ds * (1.0 + dk)));
+            let x = Vector3::x();
+            r_true = geodetic_at_enu(
+                &r_true,
+                &(0.5 * (true_before * x + truth.state.att * x) * ds),
+            );
+            c_true = truth.state.dcm();
+        }
+        let predicted = (phi_total * dx0).fixed_rows::<3>(ODO_POS).into();
+        (enu_from(&r_true, &r_odo), predicted)
+    }
+
+    #[test]
+    fn linear_model_predicts_the_odometric_dead_reckoning_error_growth() {
+        // Each error source alone, then all together: the growth of δr_odo
+        // (beyond δr_odo0) agrees within 3 %; second-order terms (φ δk, δμ²)
+        // are ~1e-3 of it, so this shows the signs and couplings of F right.
+        let mut all = SVector::<f64, N_DR>::zeros();
+        let sources: [(&str, usize, f64); 7] = [
+            ("φ_E", ATT, 2e-4),
+            ("φ_N", ATT + 1, -3e-4),
+            ("φ_U", ATT + 2, 5e-4),
+            ("gyro bias z", BG_CONST + 2, 1.5e-6),
+            ("scale", ODO_SCALE, 1e-3),
+            ("μ_y", ODO_MIS, -8e-4),
+            ("μ_z", ODO_MIS + 1, 1.2e-3),
+        ];
+        for (name, i, x) in sources {
+            let mut dx0 = SVector::<f64, N_DR>::zeros();
+            dx0[i] = x;
+            all[i] = x;
+            let (actual, predicted) = dead_reckoning_error(&dx0);
+            let rel = (actual - predicted).norm() / predicted.norm();
+            assert!(
+                predicted.norm() > 0.02 && rel < 0.03,
+                "{name}: nonlinear {actual:?} vs linear {predicted:?} ({rel:.4})"
+            );
+        }
+        let dr0 = Vector3::new(0.05, -0.03, 0.02);
+        all.fixed_rows_mut::<3>(ODO_POS).copy_from(&dr0);
+        let (actual, predicted) = dead_reckoning_error(&all);
+        let rel = ((actual - dr0) - (predicted - dr0)).norm() / (predicted - dr0).norm();
+        assert!(
+            rel < 0.03,
+            "all: nonlinear {actual:?} vs linear {predicted:?} ({rel:.4})"
+        );
+    }
+
+    #[test]
+    fn odometer_position_h_matches_the_measurement_perturbation() {
+        // z = r_sins − r_odo (ENU at the point) with r_sins = r + δr and
+        // r_odo = r + δr_odo: finite differences against H of every state.
+        let r = Geodetic::from_deg(52.0, 48.0, 100.0);
+        let h = odometer_position_h();
+        let z = |dx: &SVector<f64, N_DR>| -> Vector3<f64> {
+            let sins = geodetic_at_enu(&r, &dx.fixed_rows::<3>(POS).into());
+            let odo = geodetic_at_enu(&r, &dx.fixed_rows::<3>(ODO_POS).into());
+            enu_from(&odo, &sins)
+        };
+        let base = z(&SVector::zeros());
+        for i in 0..N_DR {
+            let mut dx = SVector::<f64, N_DR>::zeros();
+            dx[i] = 1e-3;
+            let fd = (z(&dx) - base) / 1e-3;
+            let col: Vector3<f64> = h.column(i).into();
+            assert!((fd - col).norm() < 1e-5, "state {i}: {fd:?} vs {col:?}");
+        }
+        // The first N columns of the 27-state F are the 24-state F.
+        let s = NavState {
+            t_ns: 0,
+            pos: r,
+            vel_enu_m_s: Vector3::new(1.0, 2.0, 0.1),
+            att: quat_from_euler(&Euler {
+                heading_rad: 1.1,
+                pitch_rad: 0.05,
+                roll_rad: -0.3,
+            }),
+        };
+        let lin = Linearization::at(&s, &Vector3::new(0.1, -0.2, 9.8));
+        let class = SensorClass::default();
+        let f24 = dynamics::<N>(&lin, &class);
+        let f27 = dynamics::<N_DR>(&lin, &class);
+        assert_eq!(f27.fixed_view::<N, N>(0, 0).into_owned(), f24);
+        assert_eq!(
+            f27.fixed_view::<N_DR, 3>(0, ODO_POS).into_owned(),
+            SMatrix::<f64, N_DR, 3>::zeros()
+        );
     }
 
     #[test]

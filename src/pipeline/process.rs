@@ -29,7 +29,7 @@ use crate::align::launch::{LaunchAlignment, LaunchPoint, align_launch};
 use crate::align::trap::TrapBins;
 use crate::earth::attitude::{Euler, euler_from_dcm, quat_from_dcm, quat_from_euler, wrap_pi};
 use crate::earth::{Geodetic, ecef_to_enu_matrix, enu_from, geodetic_at_enu};
-use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate, Innovation};
+use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate, Innovation, OdometerMode};
 use crate::filter::model::{SensorClass, backward_initial_variances, initial_variances};
 use crate::ins::{ImuIncrement, NavState};
 use crate::io::spill::{Spill, SpillReader, SpillWriter};
@@ -67,6 +67,8 @@ impl Aiding {
 #[derive(Clone, Debug)]
 pub struct ProcessOptions {
     pub aiding: Aiding,
+    /// The odometer as velocity (zIV) or as position (zIII).
+    pub odometer: OdometerMode,
     /// `/nav/smoothed` and `/nav/pose` rate, Hz.
     pub rate_hz: f64,
     /// `/nav/fix` rate, Hz.
@@ -96,6 +98,7 @@ impl Default for ProcessOptions {
     fn default() -> Self {
         Self {
             aiding: Aiding::Full,
+            odometer: OdometerMode::Velocity,
             rate_hz: 10.0,
             fix_rate_hz: 1.0,
             diagnostics: false,
@@ -745,7 +748,17 @@ impl Runner {
                 turn,
                 ODO_WINDOW_NS as f64 * 1e-9,
             ));
-            if let Some(inn) = self.ekf.update_odometer(step.ds_m, sigma)? {
+            if self.ekf.config().odometer == OdometerMode::Position {
+                if let Some(n) = self.ekf.update_odometer_position(t_ns, step.ds_m, sigma)? {
+                    let d = self.ekf.distance_m;
+                    let m = Measurement::OdometerPosition;
+                    self.innovations.add(m, t, d, n.position, 3);
+                    if let Some(nhc) = n.non_holonomic {
+                        self.innovations
+                            .add(Measurement::NonHolonomic, t, d, nhc, 2);
+                    }
+                }
+            } else if let Some(inn) = self.ekf.update_odometer(step.ds_m, sigma)? {
                 let d = self.ekf.distance_m;
                 self.innovations
                     .add(Measurement::OdometerVelocity, t, d, nis(&inn, 0), 1);
@@ -1270,6 +1283,7 @@ pub fn process(
         .collect();
     let mut cfg = FilterConfig {
         class: SensorClass::default(),
+        odometer: opts.odometer,
         ..FilterConfig::default()
     };
     if !opts.marker_gate {
@@ -2114,6 +2128,7 @@ fn write_output(
     let mut meta = BTreeMap::new();
     meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
     meta.insert("aiding".to_string(), opts.aiding.as_str().to_string());
+    meta.insert("odometer".to_string(), opts.odometer.as_str().to_string());
     meta.insert("rate_hz".to_string(), opts.rate_hz.to_string());
     if !opts.marker_gate {
         meta.insert("marker_gate".to_string(), "off".to_string());
