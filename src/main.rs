@@ -136,6 +136,10 @@ enum Command {
         /// gates (to see what an ungated blunder does to the solution; never for delivery).
         #[arg(long)]
         no_marker_gate: bool,
+        /// Diagnostics: keep every odometer wheel, a slipping or stuck one included
+        /// (to see what it does to the solution; never for delivery).
+        #[arg(long)]
+        no_wheel_exclusion: bool,
         /// Chainage window of the innovation statistics (/nav/innovations), m.
         #[arg(long, default_value_t = pignav::pipeline::innovations::WINDOW_M)]
         innovation_window_m: f64,
@@ -392,6 +396,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             rate_hz,
             innovation_window_m,
             no_marker_gate,
+            no_wheel_exclusion,
             decode_only,
             stats,
             force,
@@ -415,6 +420,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 rate_hz,
                 innovation_window_m,
                 marker_gate: !no_marker_gate,
+                wheel_exclusion: !no_wheel_exclusion,
                 force,
                 quiet,
                 calibration: calibration

@@ -66,6 +66,9 @@ pub struct WheelCombiner {
     excluded_since: Vec<Option<u64>>,
     /// The previous window's reference count, ticks.
     prev_reference: f64,
+    /// Leave out disagreeing wheels (off only for diagnostics: see what a
+    /// stuck wheel does to the solution).
+    exclude: bool,
 }
 
 impl WheelCombiner {
@@ -79,7 +82,14 @@ impl WheelCombiner {
             still_windows: 0,
             excluded_since: vec![],
             prev_reference: 0.0,
+            exclude: true,
         }
+    }
+
+    /// Off: keep every wheel (diagnostics: `--no-wheel-exclusion`). The
+    /// relative scales still learn only where the wheels agree.
+    pub fn set_exclusion(&mut self, on: bool) {
+        self.exclude = on;
     }
 
     /// Feeds one sample of cumulative `ticks` at `t_ns` and the body turn
@@ -123,10 +133,15 @@ impl WheelCombiner {
         // angle from the bend's inside): the inner wheel and the reference
         // can differ by up to 2 κ R.
         let tol = STRAIGHT_TOLERANCE + 2.0 * curvature * self.wheel_radius_m;
-        let keep: Vec<bool> = norm
+        let agree: Vec<bool> = norm
             .iter()
             .map(|&d| d >= reference * (1.0 - tol) - 2.0)
             .collect();
+        let keep = if self.exclude {
+            agree.clone()
+        } else {
+            vec![true; agree.len()]
+        };
         for (w, &k) in keep.iter().enumerate() {
             match (k, self.excluded_since[w]) {
                 (false, None) => self.excluded_since[w] = Some(t_ns),
@@ -150,7 +165,7 @@ impl WheelCombiner {
         let n = used.len().max(1) as f64;
         let ds_ticks = used.iter().sum::<f64>() / n;
         // Learn the relative scales where the wheels roll equal paths.
-        if keep.iter().all(|k| *k)
+        if agree.iter().all(|k| *k)
             && inc.len() > 1
             && self.prev_reference >= LEARN_MIN_TICKS as f64
             && reference > 0.0
@@ -219,7 +234,19 @@ mod tests {
         slip: impl Fn(usize, usize) -> f64,
         turn_rad: f64,
     ) -> (Vec<OdoStep>, Vec<Exclusion>, WheelCombiner) {
-        let mut c = WheelCombiner::new(100_000_000, TICK, 0.71);
+        let c = WheelCombiner::new(100_000_000, TICK, 0.71);
+        run_with(c, scales, speed, windows, slip, turn_rad)
+    }
+
+    /// `run` with a given combiner.
+    fn run_with(
+        mut c: WheelCombiner,
+        scales: &[f64],
+        speed: f64,
+        windows: usize,
+        slip: impl Fn(usize, usize) -> f64,
+        turn_rad: f64,
+    ) -> (Vec<OdoStep>, Vec<Exclusion>, WheelCombiner) {
         let mut dist = vec![0.0f64; scales.len()];
         let mut ended = vec![];
         let mut steps = vec![];
@@ -285,6 +312,39 @@ mod tests {
         }
         let ds = steps[2005..2195].iter().map(|s| s.ds_m).sum::<f64>() / 190.0;
         assert!((ds / (0.6 * mean) - 1.0).abs() < 1e-3, "{ds}");
+    }
+
+    #[test]
+    fn a_stuck_wheel_is_left_out_unless_exclusion_is_off() {
+        // Wheel 2 stops counting from window 1000 to 1500 (stuck). With
+        // exclusion the combined path stays the true one to quantization
+        // (two ticks of 0.3 m: 2 %); without it (diagnostics) the mean of three
+        // wheels, one of them at zero, reads two thirds of it, and no episode
+        // is reported. The relative scales learn nothing from the disagreeing
+        // windows either way (they stay at 1 within quantization).
+        let stuck = |k: usize, w: usize| {
+            if w == 2 && (1000..1500).contains(&k) {
+                0.0
+            } else {
+                1.0
+            }
+        };
+        let (steps, ended, _) = run(&[0.0; 3], 3.0, 2000, stuck, 0.0);
+        assert_eq!(ended.len(), 1, "{ended:?}");
+        assert_eq!(ended[0].wheel, 2);
+        for s in &steps[1005..1495] {
+            assert!((s.ds_m / 0.3 - 1.0).abs() < 0.02, "{s:?}");
+        }
+        let mut c = WheelCombiner::new(100_000_000, TICK, 0.71);
+        c.set_exclusion(false);
+        let (steps, ended, c) = run_with(c, &[0.0; 3], 3.0, 2000, stuck, 0.0);
+        assert!(ended.is_empty(), "{ended:?}");
+        for s in &steps[1005..1495] {
+            assert!((s.ds_m / 0.2 - 1.0).abs() < 0.03, "{s:?}");
+        }
+        for r in c.relative_scales() {
+            assert!((r - 1.0).abs() < 1e-3, "{r}");
+        }
     }
 
     #[test]

@@ -785,11 +785,9 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
     let d = smoothed(&out).last().unwrap().distance_m
         - smoothed(clean_output()).last().unwrap().distance_m;
     assert!(d.abs() < 5.0, "distance off by {d} m");
-    // Position against the clean run after the gap: printed, not bounded here.
-    // The attitude is held across the gap and its uncertainty grown (0.01 rad
-    // per metre of path, at most 0.5 rad), but a bend turned inside the gap
-    // still leaves tens of metres of cross-track error for the markers to
-    // remove (issue 9 note).
+    // Position against the clean run after the gap. The attitude is held
+    // across the gap and its uncertainty grown (0.01 rad per metre of path,
+    // at most 0.5 rad).
     let clean: std::collections::BTreeMap<u64, NavState> = smoothed(clean_output())
         .into_iter()
         .map(|n| (n.timestamp_ns, n))
@@ -808,6 +806,13 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
     eprintln!(
         "60 s IMU gap: chainage off {d:.2} m; max horizontal difference from the clean run after it {after:.1} m"
     );
+    // The wheels carry the path, the re-levelling after the gap restores the
+    // roll the tool took in it, and the markers after it are accepted (the
+    // held heading's 0.5 rad widen the gate): the solution after the gap is
+    // the clean run's within 5 m (3.4 m max against truth today; it was
+    // ~100 m off while the gap's attitude uncertainty was added call by call
+    // and the wheels' updates in the gap "estimated" the held attitude).
+    assert!(after < 5.0, "{after} m from the clean run after the gap");
 }
 
 #[test]
@@ -1081,4 +1086,156 @@ fn an_odometer_fault_stands_out_in_the_innovations_at_its_chainage() {
             "flagged {w:?} before the fault at {da:.0}-{db:.0} m"
         );
     }
+}
+
+/// Windows of `measurement` flagged by the innovation test in `out`.
+fn flagged_windows(out: &Path, measurement: &str) -> Vec<pignav::msg::InnovationWindow> {
+    IndexedMessages::open(out, &["/nav/innovations"], None, Order::Forward)
+        .unwrap()
+        .map(|m| m.unwrap().decode().unwrap())
+        .filter(|w: &pignav::msg::InnovationWindow| {
+            w.measurement == measurement && pignav::pipeline::innovations::window_flagged(w)
+        })
+        .collect()
+}
+
+/// The fixture's own stuck wheel (the simulator's: wheel 0 frozen from 910
+/// to 1105 m of chainage, `errors.json`) and slips (9-14 m each). Processed
+/// by default they are left out and nothing is flagged (tests/smoother.rs);
+/// with `--no-wheel-exclusion` (diagnostics) the mean of the wheels reads a
+/// third short on the stuck stretch, the odometer innovations of both passes
+/// peak there, every flagged window lies at an injected wheel fault, and
+/// `--strict` fails the run (issue 11 Done when).
+#[test]
+fn a_stuck_wheel_stands_out_in_the_innovations_when_exclusion_is_off() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/demo");
+    let errors: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture.join("errors.json")).unwrap())
+            .unwrap();
+    let odo = &errors["odometer"];
+    let span =
+        |v: &serde_json::Value| (v["start_m"].as_f64().unwrap(), v["end_m"].as_f64().unwrap());
+    let stuck = span(&odo["stuck"]);
+    let mut faults: Vec<(f64, f64)> = odo["slips"].as_array().unwrap().iter().map(span).collect();
+    faults.push(stuck);
+    let out = tmp.path().join("stuck.nav.mcap");
+    let e = assert_fails(&pignav(&[
+        "process",
+        fixture.join("run.mcap").to_str().unwrap(),
+        "--markers",
+        fixture.join("markers.csv").to_str().unwrap(),
+        "-q",
+        "--strict",
+        "--no-wheel-exclusion",
+        "--innovation-window-m",
+        "100",
+        "-o",
+        out.to_str().unwrap(),
+    ]));
+    assert!(e.contains("odometer_velocity innovations"), "{e}");
+    let meta = pignav::io::read_metadata(&out, "pignav.processing")
+        .unwrap()
+        .unwrap();
+    assert_eq!(meta["wheel_exclusion"], "off");
+    let flagged = flagged_windows(&out, "odometer_velocity");
+    // The solution's chainage is the odometer's, within a few metres of the
+    // truth's here; one 100 m window of slack each side (bins of chainage).
+    let near = |w: &pignav::msg::InnovationWindow, (a, b): (f64, f64)| {
+        w.end_distance_m > a - 100.0 && w.start_distance_m < b + 100.0
+    };
+    for pass in ["forward", "backward"] {
+        let worst = flagged
+            .iter()
+            .filter(|w| w.pass == pass)
+            .max_by(|a, b| a.ratio.total_cmp(&b.ratio))
+            .unwrap_or_else(|| panic!("{pass}: nothing flagged"));
+        assert!(
+            near(worst, stuck),
+            "{pass} peak {worst:?} away from the stuck wheel at {stuck:?} m"
+        );
+    }
+    for w in &flagged {
+        assert!(
+            faults.iter().any(|f| near(w, *f)),
+            "flagged {w:?} away from every wheel fault {faults:?}"
+        );
+    }
+}
+
+/// A 30 s IMU gap in the fixture (about 80 m of path, ending in a stall):
+/// both filters bridge it on the wheels with growing covariance, so the gap
+/// stands out in the separation channel as the peak of the two filters'
+/// combined uncertainty at its chainage, while the separation itself stays
+/// small (issue 11 Done when: a data gap stands out in the separation).
+#[test]
+fn an_imu_gap_stands_out_in_the_separation_at_its_chainage() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/demo");
+    let src = fixture.join("run.mcap");
+    let survey = fixture.join("markers.csv");
+    let dep = departure_of(&src);
+    let (ta, tb) = (dep + 150_000_000_000, dep + 180_000_000_000);
+    let f = tmp.path().join("gap.mcap");
+    rewrite_imu(&src, &f, |s| !(ta..tb).contains(&s.timestamp_ns));
+    let sep_of = |input: &Path, name: &str| -> Vec<pignav::msg::Separation> {
+        let out = tmp.path().join(name);
+        assert_ok(&pignav(&[
+            "process",
+            input.to_str().unwrap(),
+            "--markers",
+            survey.to_str().unwrap(),
+            "-q",
+            "-o",
+            out.to_str().unwrap(),
+        ]));
+        IndexedMessages::open(&out, &["/nav/separation"], None, Order::Forward)
+            .unwrap()
+            .map(|m| m.unwrap().decode().unwrap())
+            .collect()
+    };
+    let horiz = |m: &pignav::msg::Separation| {
+        let p = m.position_enu_m.unwrap();
+        p.x.hypot(p.y)
+    };
+    // The combined 1σ of the two filters, horizontal, from the message
+    // itself (separation / normalized separation, per component).
+    let sigma_h = |m: &pignav::msg::Separation| {
+        let (p, n) = (m.position_enu_m.unwrap(), m.position_normalized.unwrap());
+        let c = |d: f64, z: f64| if z != 0.0 { (d / z).abs() } else { 0.0 };
+        c(p.x, n.x).hypot(c(p.y, n.y))
+    };
+    let gap = sep_of(&f, "gap.nav.mcap");
+    let clean = sep_of(&src, "clean.nav.mcap");
+    let in_gap = |m: &pignav::msg::Separation| (ta..=tb).contains(&m.timestamp_ns);
+    let in_gap_sigma = gap
+        .iter()
+        .filter(|m| in_gap(m))
+        .map(sigma_h)
+        .fold(0.0, f64::max);
+    let clean_sigma = clean.iter().map(sigma_h).fold(0.0, f64::max);
+    let before_gap_sigma = gap
+        .iter()
+        .filter(|m| m.timestamp_ns + 60_000_000_000 < ta)
+        .map(sigma_h)
+        .fold(0.0, f64::max);
+    eprintln!(
+        "gap {ta}-{tb} ns: combined 1σ up to {in_gap_sigma:.2} m in it, {before_gap_sigma:.2} m before; clean run {clean_sigma:.2} m"
+    );
+    // The gap stands out: its combined uncertainty (both filters held the
+    // attitude: up to 0.5 rad over some 80 m, ±20 m across) is above anything
+    // on the clean run (the launch trap's backward start included, ~14 m)
+    // and several times the stretch before it.
+    assert!(
+        in_gap_sigma > 1.5 * clean_sigma && in_gap_sigma > 5.0 * before_gap_sigma,
+        "gap {in_gap_sigma} m, clean {clean_sigma} m, before {before_gap_sigma} m"
+    );
+    // And it is bridged: the separation in metres stays within 1 m there,
+    // and the markers after it are used (no metre-level damage after it).
+    let in_gap_sep = gap
+        .iter()
+        .filter(|m| in_gap(m))
+        .map(horiz)
+        .fold(0.0, f64::max);
+    assert!(in_gap_sep < 1.0, "{in_gap_sep} m");
 }

@@ -60,6 +60,19 @@ impl OdometerMode {
         }
     }
 }
+/// Gaps at least this long end with a re-levelling (s): the tool may have
+/// rolled by tens of degrees while the gyros were silent, too much for the
+/// small-angle error model to absorb.
+pub const RELEVEL_MIN_GAP_S: f64 = 1.0;
+
+/// Specific force averaged over this long after such a gap for the
+/// re-levelling, s (the accelerometer noise then tilts it by < 1e-3 rad).
+const RELEVEL_WINDOW_S: f64 = 0.2;
+
+/// 1σ tilt after re-levelling, rad: the tool's own acceleration over the
+/// window, ±0.2 m/s² (a restart after a stall, the centripetal term of a
+/// field bend at 3 m/s), read as gravity.
+const RELEVEL_TILT_SIGMA_RAD: f64 = 0.02;
 
 /// Direction of time of one filter pass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -177,6 +190,15 @@ pub struct Ekf {
     /// odometer window, ∫ C_b^n a(μ̂) dt (its mean direction of travel).
     pub odo_point: Geodetic,
     odo_axis_n: Vector3<f64>,
+    /// Inside an IMU gap: its length so far, s, and the path bridged, m
+    /// (None once a sample arrives), so that the uncertainty of the whole
+    /// gap is added however many bridge calls it takes.
+    gap: Option<(f64, f64)>,
+    /// After a long gap: the specific force (ENU, summed Δv) and time
+    /// accumulated for the re-levelling, and the odometer speed, m/s.
+    relevel: Option<(Vector3<f64>, f64)>,
+    relevel_pending_window: bool,
+    odo_speed_m_s: f64,
 }
 
 fn put_row<const M: usize, const S: usize>(h: &SMatrix<f64, M, S>, i: usize) -> RowSVector<f64, S> {
@@ -192,6 +214,38 @@ fn corrected(pos: &Geodetic, d: &Vector3<f64>) -> Geodetic {
         lon_rad: pos.lon_rad - d[0] / (rn * pos.lat_rad.cos()),
         height_m: pos.height_m - d[2],
     }
+}
+
+/// The covariance after a re-levelling (see [`Ekf::relevel_with`]): the tilt
+/// (E, N) restarts from [`RELEVEL_TILT_SIGMA_RAD`], uncorrelated; the
+/// velocity, set to the odometer speed along the estimated body axis, has
+/// the error δv = [v×]φ + δs x_n (the axis is off by the attitude error, the
+/// speed by the odometer's 0.05 m/s + 5 %), plus 0.01 m/s of its own so that
+/// P stays positive definite. The heading keeps its variance and correlations.
+fn relevel_covariance<const S: usize>(
+    p: &mut UdCovariance<S>,
+    vel_n_m_s: &Vector3<f64>,
+    axis_n: &Vector3<f64>,
+) -> Option<()> {
+    let mut c = p.covariance();
+    for i in [ATT, ATT + 1] {
+        c.row_mut(i).fill(0.0);
+        c.column_mut(i).fill(0.0);
+        c[(i, i)] = RELEVEL_TILT_SIGMA_RAD.powi(2);
+    }
+    let a = vel_n_m_s.cross_matrix();
+    let p_phi: SMatrix<f64, 3, S> = c.fixed_rows::<3>(ATT).into_owned();
+    let p_v = a * p_phi;
+    c.fixed_rows_mut::<3>(VEL).copy_from(&p_v);
+    c.fixed_columns_mut::<3>(VEL).copy_from(&p_v.transpose());
+    let p_phiphi: Matrix3<f64> = c.fixed_view::<3, 3>(ATT, ATT).into_owned();
+    let speed_sigma = 0.05 + 0.05 * vel_n_m_s.norm();
+    let p_vv = a * p_phiphi * a.transpose()
+        + speed_sigma.powi(2) * axis_n * axis_n.transpose()
+        + Matrix3::identity() * 0.01f64.powi(2);
+    c.fixed_view_mut::<3, 3>(VEL, VEL).copy_from(&p_vv);
+    *p = UdCovariance::from_covariance(&c)?;
+    Some(())
 }
 
 /// One Thornton time update of S states over `dt` (see [`Ekf::covariance_step`]).
@@ -307,6 +361,10 @@ impl Ekf {
             distance_m: 0.0,
             odo_point: state.pos,
             odo_axis_n: Vector3::zeros(),
+            gap: None,
+            relevel: None,
+            relevel_pending_window: false,
+            odo_speed_m_s: 0.0,
         })
     }
 
@@ -363,9 +421,56 @@ impl Ekf {
         self.gyro_gm_rad_s *= (-c.dt_s / self.cfg.class.gyro_gm_tau_s).exp();
         self.accel_gm_m_s2 *= (-c.dt_s / self.cfg.class.accel_gm_tau_s).exp();
         self.prev = Some(*cur);
+        if let Some((gap_s, _)) = self.gap.take()
+            && gap_s >= RELEVEL_MIN_GAP_S
+        {
+            self.relevel = Some((Vector3::zeros(), 0.0));
+        }
+        if let Some((sum, t)) = &mut self.relevel {
+            *sum += self.state.att * c.dv_m_s;
+            *t += c.dt_s;
+        }
         if self.cov_dt_s >= self.cfg.cov_period_s - 1e-9 {
             self.covariance_step()?;
         }
+        if let Some((sum, t)) = self.relevel
+            && t >= RELEVEL_WINDOW_S
+        {
+            self.relevel = None;
+            self.relevel_with(&(sum / t))?;
+        }
+        Ok(())
+    }
+
+    /// Re-levelling after a long IMU gap (Groves §5.6.2, levelling, applied
+    /// to the held attitude): the mean specific force since the gap, resolved
+    /// with the estimated attitude, should point up; the nav-frame rotation
+    /// that makes it so corrects the tilt the tool took in the gap (roll
+    /// chiefly), leaving the heading. The velocity, integrated meanwhile with
+    /// that tilt, is set from the odometer along the new body axis. Tilt and
+    /// velocity restart from their own uncertainty, uncorrelated; the heading
+    /// keeps the gap's.
+    fn relevel_with(&mut self, mean_f_n_m_s2: &Vector3<f64>) -> anyhow::Result<()> {
+        let Some(r) = UnitQuaternion::rotation_between(mean_f_n_m_s2, &Vector3::z()) else {
+            return Ok(());
+        };
+        self.state.att = r * self.state.att;
+        let speed = self.odo_speed_m_s;
+        let axis_n = self.state.att * Vector3::x();
+        self.state.vel_enu_m_s = speed * axis_n;
+        let t = self.state.t_ns;
+        let res = match &mut self.p {
+            Covariance::Velocity(p) => relevel_covariance(p, &self.state.vel_enu_m_s, &axis_n),
+            Covariance::Position(p) => relevel_covariance(p, &self.state.vel_enu_m_s, &axis_n),
+        };
+        res.ok_or_else(|| {
+            anyhow::anyhow!(
+                "covariance at the re-levelling after a gap, t={t} ns: not positive definite"
+            )
+        })?;
+        // The odometer window now open began before the re-levelling: its
+        // INS displacement mixes both attitudes, so it is used without update.
+        self.relevel_pending_window = true;
         Ok(())
     }
 
@@ -394,41 +499,48 @@ impl Ekf {
         let v_b = self.state.att.inverse() * v;
         let start = self.state.pos;
         let axis_n = self.state.att * self.odo_axis_b();
-        // The odometric point rides the held attitude too: its lateral error
-        // after a path s is up to the pipe's turn, 1σ min(κ s²/2, 0.5 s), κ =
-        // GAP_TURN_RAD_PER_M, added step by step (odometer as position).
-        let dr_sigma = |s: f64| (0.5 * GAP_TURN_RAD_PER_M * s * s).min(0.5 * s);
         for k in 1..=steps {
             self.state.pos = crate::earth::geodetic_at_enu(&start, &(sign * v * h * k as f64));
             self.odo_disp_b_m += v_b * h;
             self.odo_axis_n += axis_n * h;
             self.odo_dt_s += h;
+            // No specific force resolved through the (held, uncertain)
+            // attitude: the wheels, not the accelerometers, carry the motion
+            // in a gap, so tilt errors do not grow velocity errors here.
             self.cov_dt_s = h;
-            self.cov_dv_b = self.state.att.inverse()
-                * -crate::earth::gravity_enu_m_s2(self.state.pos.lat_rad, self.state.pos.height_m)
-                * h;
+            self.cov_dv_b = Vector3::zeros();
             self.covariance_step()?;
             let mut q = StateVec::zeros();
             for i in 0..3 {
                 q[VEL + i] = GAP_VELOCITY_RW_M_S_SQRT_S.powi(2) * h;
             }
-            let s = v.norm() * h;
-            let q_dr = dr_sigma(s * k as f64).powi(2) - dr_sigma(s * (k - 1) as f64).powi(2);
-            self.add_noise(&q, q_dr)?;
+            self.add_noise(&q, 0.0)?;
             self.gyro_gm_rad_s *= (-h / self.cfg.class.gyro_gm_tau_s).exp();
             self.accel_gm_m_s2 *= (-h / self.cfg.class.accel_gm_tau_s).exp();
         }
-        // The tool may have turned in a bend while the gyros were silent: the
-        // held attitude is uncertain by up to the turn a pipe allows over the
-        // gap's path (0.01 rad/m, a 5 D induction bend is 0.14 rad/m but
-        // short), at most 0.5 rad.
-        let path_m = v.norm() * gap_s;
-        let turn_rad = (GAP_TURN_RAD_PER_M * path_m).min(0.5);
+        // The tool may have turned in a bend, and rolled, while the gyros were
+        // silent: the held attitude is uncertain by up to the turn a pipe
+        // allows over the gap's path (0.01 rad/m, a 5 D induction bend is
+        // 0.14 rad/m but short), at most 0.5 rad. The turn grows with the
+        // whole gap's path (a bend or a steady roll is not a random walk), so
+        // each call adds the variance between the path before and after it.
+        // A turn θ over the path s leaves the end off the held line by up to
+        // θ s / 2 (an arc's sagitta-like offset, κ s²/2): added to the
+        // position, and to the odometric point (odometer as position), which
+        // rides the held attitude too.
+        let (before_s, before_m) = self.gap.unwrap_or((0.0, 0.0));
+        let after_m = before_m + v.norm() * gap_s;
+        self.gap = Some((before_s + gap_s, after_m));
+        let turn = |path_m: f64| (GAP_TURN_RAD_PER_M * path_m).min(0.5);
+        let offset = |path_m: f64| turn(path_m) * path_m / 2.0;
+        let added = turn(after_m).powi(2) - turn(before_m).powi(2);
+        let added_pos = offset(after_m).powi(2) - offset(before_m).powi(2);
         let mut q = StateVec::zeros();
         for i in 0..3 {
-            q[ATT + i] = turn_rad.powi(2);
+            q[ATT + i] = added;
+            q[POS + i] = added_pos;
         }
-        self.add_noise(&q, 0.0)?;
+        self.add_noise(&q, added_pos)?;
         self.state.t_ns = t_ns;
         self.prev = None;
         Ok(())
@@ -556,6 +668,10 @@ impl Ekf {
         };
         self.distance_m += sign * ds_m;
         let speed = ds_m / (1.0 + self.odo_scale) / t;
+        self.odo_speed_m_s = speed;
+        if self.carried_without_update(ds_m / (1.0 + self.odo_scale), speed, sign) {
+            return Ok(None);
+        }
         let (mu_y, mu_z) = self.odo_mis_rad;
         // Mean body velocity of the INS over the window (the same in both directions).
         let v_ins_b = self.odo_disp_b_m / t;
@@ -599,6 +715,10 @@ impl Ekf {
         let ds_c = ds_m / (1.0 + self.odo_scale);
         let axis_n = self.odo_axis_n / t;
         self.odo_point = crate::earth::geodetic_at_enu(&self.odo_point, &(sign * ds_c * axis_n));
+        self.odo_speed_m_s = ds_c / t;
+        if self.carried_without_update(ds_c, ds_c / t, sign) {
+            return Ok(None);
+        }
         let c = self.state.dcm();
         // Random walks of δr_odo over the window (G = [u, C e_y, C e_z]).
         let u = if axis_n.norm() > 0.0 {
@@ -664,14 +784,54 @@ impl Ekf {
         }
     }
 
+    /// In an IMU gap or a re-levelling, the odometer window `ds_c_m`
+    /// (scale-corrected) at `speed_m_s` is used without a measurement update,
+    /// and true is returned. In a gap the held attitude is a guess: an
+    /// update would "estimate" it from the held velocity. The wheels carry
+    /// the motion instead, along the held body axis (the tool moves along its
+    /// axis): the position moves by the path the wheels measured beyond the
+    /// one bridged with the held velocity in this window, and the velocity
+    /// takes their speed; the gap's covariance growth covers the rest. In a
+    /// re-levelling the attitude is about to be corrected.
+    fn carried_without_update(&mut self, ds_c_m: f64, speed_m_s: f64, sign: f64) -> bool {
+        if self.in_gap() {
+            let axis_n = self.state.att * Vector3::x();
+            let extra_m = ds_c_m - self.odo_disp_b_m.x;
+            self.state.pos =
+                crate::earth::geodetic_at_enu(&self.state.pos, &(sign * extra_m * axis_n));
+            self.state.vel_enu_m_s = speed_m_s * axis_n;
+        }
+        if self.in_gap() || self.relevel.is_some() || self.relevel_pending_window {
+            self.relevel_pending_window = false;
+            self.odo_disp_b_m = Vector3::zeros();
+            self.odo_dt_s = 0.0;
+            self.odo_axis_n = Vector3::zeros();
+            return true;
+        }
+        false
+    }
+
+    /// Inside an IMU gap (bridged, no sample since).
+    pub fn in_gap(&self) -> bool {
+        self.gap.is_some()
+    }
+
     /// Zero velocity while the tool stands still.
-    pub fn update_zero_velocity(&mut self) -> anyhow::Result<Innovation<3>> {
+    /// None while a re-levelling gathers its specific force (the tilt may
+    /// still be off by tens of degrees, which would make the heading look
+    /// observable through the misresolved gravity).
+    pub fn update_zero_velocity(&mut self) -> anyhow::Result<Option<Innovation<3>>> {
         let y = self.state.vel_enu_m_s;
         let r = SVector::<f64, 3>::repeat(self.cfg.zupt_sigma_m_s.powi(2));
+        self.odo_speed_m_s = 0.0;
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
         self.odo_axis_n = Vector3::zeros();
+        if self.relevel.is_some() {
+            return Ok(None);
+        }
         self.update(&model::zero_velocity_h(), &r, &y, Gate::None)
+            .map(Some)
     }
 
     /// Noise covariance (ENU, m²) of a marker fix: the survey's 1σ

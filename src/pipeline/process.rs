@@ -84,6 +84,9 @@ pub struct ProcessOptions {
     /// Gate the markers (chi-square, leave-one-out backward); off only to
     /// see what an ungated blunder does (`--no-marker-gate`).
     pub marker_gate: bool,
+    /// Leave out a slipping or stuck wheel; off only to see what one does
+    /// (`--no-wheel-exclusion`).
+    pub wheel_exclusion: bool,
     pub force: bool,
     pub quiet: bool,
     /// Inputs per batch and batches per channel of the stage graphs: tuning
@@ -106,6 +109,7 @@ impl Default for ProcessOptions {
             pass_time_sigma_s: 0.05,
             innovation_window_m: super::innovations::WINDOW_M,
             marker_gate: true,
+            wheel_exclusion: true,
             force: false,
             quiet: false,
             batch: BATCH,
@@ -738,10 +742,11 @@ impl Runner {
         // Per-component NIS ν²/S (E = 1 each for a consistent filter).
         let nis = |inn: &Innovation<3>, i: usize| inn.y[i].powi(2) / inn.s_diag[i];
         if step.still {
-            let inn = self.ekf.update_zero_velocity()?;
-            let sum = (0..3).map(|i| nis(&inn, i)).sum();
-            self.innovations
-                .add(Measurement::ZeroVelocity, t, d, sum, 3);
+            if let Some(inn) = self.ekf.update_zero_velocity()? {
+                let sum = (0..3).map(|i| nis(&inn, i)).sum();
+                self.innovations
+                    .add(Measurement::ZeroVelocity, t, d, sum, 3);
+            }
         } else {
             let sigma = step.sigma_m.hypot(odometer_bend_sigma(
                 step.ds_m,
@@ -870,6 +875,7 @@ struct ForwardStage {
     meters_per_tick: f64,
     wheel_radius_m: f64,
     innovation_window_m: f64,
+    wheel_exclusion: bool,
     period_ns: u64,
     next_ns: u64,
     /// check-markers' odometric record of the passes, fed the same inputs
@@ -920,6 +926,7 @@ impl ForwardStage {
             self.wheel_radius_m,
         ));
         runner.innovations = InnovationLog::new(self.innovation_window_m);
+        runner.odo.set_exclusion(self.wheel_exclusion);
         outs.push(PassOut::Aligned(d.report));
         for s in d.pending {
             runner.imu(s)?;
@@ -1078,14 +1085,11 @@ impl Stage for BackwardStage {
                 .runner
                 .as_mut()
                 .context("backward pass already finished")?;
-            match input {
-                Input::Imu(s) => {
-                    if runner.imu(s)? {
-                        self.merge_due(&mut outs)?;
-                    }
-                }
-                Input::Odometer { t_ns, ticks } => runner.odometer(t_ns, &ticks)?,
-                Input::Pass { t_ns, id } => runner.pass(t_ns, &id)?,
+            // Odometer samples and passes wait, as forward, until the state
+            // has reached their time: across an IMU gap the bridge then stops
+            // at each of them (the wheels carry the motion through the gap).
+            if runner.input(input)? {
+                self.merge_due(&mut outs)?;
             }
         }
         if !outs.is_empty() {
@@ -1338,6 +1342,7 @@ pub fn process(
                 meters_per_tick,
                 wheel_radius_m,
                 innovation_window_m: opts.innovation_window_m,
+                wheel_exclusion: opts.wheel_exclusion,
                 period_ns,
                 next_ns: 0,
                 marker_check: Some(Box::new(crate::cmd::check_markers::Stream::new(
@@ -1422,6 +1427,7 @@ pub fn process(
                     wheel_radius_m,
                 ));
                 runner.innovations = InnovationLog::new(opts.innovation_window_m);
+                runner.odo.set_exclusion(opts.wheel_exclusion);
                 runner.forward_priors = fwd_done
                     .outcomes
                     .iter()
@@ -2132,6 +2138,9 @@ fn write_output(
     meta.insert("rate_hz".to_string(), opts.rate_hz.to_string());
     if !opts.marker_gate {
         meta.insert("marker_gate".to_string(), "off".to_string());
+    }
+    if !opts.wheel_exclusion {
+        meta.insert("wheel_exclusion".to_string(), "off".to_string());
     }
     meta.insert(
         "pass_time_sigma_s".to_string(),
