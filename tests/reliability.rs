@@ -299,7 +299,7 @@ fn corrupt_chunk_is_skipped_with_its_time_range_and_nothing_after_it_is_lost() {
 // ------------------------------------------------------------ 3. missing data
 
 #[test]
-fn run_without_odometer_is_a_clear_error() {
+fn run_without_odometer_is_a_clear_error_unless_free_inertial() {
     let tmp = tempfile::tempdir().unwrap();
     let f = tmp.path().join("noodo.mcap");
     rewrite(&run(), &f, |m| {
@@ -312,10 +312,44 @@ fn run_without_odometer_is_a_clear_error() {
     let out = tmp.path().join("o.mcap");
     let e = assert_fails(&process(&f, &out, &[]));
     assert!(
-        e.contains("noodo.mcap") && e.contains("topic /odometer has no messages"),
+        e.contains("noodo.mcap")
+            && e.contains("topic /odometer has no messages")
+            && e.contains("--aiding none"),
         "{e}"
     );
     assert!(!out.exists());
+    // Free inertial needs no wheels: departure then comes from the IMU
+    // (align::trap::MotionDetector), and the solution is the one of the same
+    // run navigated free inertial with its odometer (which only gives the
+    // departure time there): it starts within 2 s of it and stays within 2 %
+    // of the distance from the start (both drift by hundreds of metres over
+    // the run; a start a fraction of a second later moves little).
+    let none = tmp.path().join("none.mcap");
+    assert_ok(&process(&f, &none, &["--aiding", "none"]));
+    let with_odo = tmp.path().join("with_odo.mcap");
+    assert_ok(&process(&run(), &with_odo, &["--aiding", "none"]));
+    let (a, b) = (smoothed(&none), smoothed(&with_odo));
+    let (a0, b0) = (&a[0], &b[0]);
+    assert!(
+        a0.timestamp_ns.abs_diff(b0.timestamp_ns) < 2_000_000_000,
+        "start {} vs {} ns",
+        a0.timestamp_ns,
+        b0.timestamp_ns
+    );
+    let geo = |n: &NavState| {
+        pignav::earth::Geodetic::from_deg(n.latitude_deg, n.longitude_deg, n.height_m)
+    };
+    let by_t: std::collections::BTreeMap<u64, &NavState> =
+        b.iter().map(|n| (n.timestamp_ns, n)).collect();
+    let mut worst = 0.0f64;
+    for n in &a {
+        if let Some(m) = by_t.get(&n.timestamp_ns) {
+            let d = pignav::earth::enu_from(&geo(m), &geo(n)).norm();
+            let from_start = pignav::earth::enu_from(&geo(b0), &geo(m)).norm();
+            worst = worst.max(d / from_start.max(50.0));
+        }
+    }
+    assert!(worst < 0.02, "{worst} of the distance from the start");
 }
 
 #[test]
@@ -769,31 +803,28 @@ fn imu_gaps_of_one_sample_to_a_minute_are_reported_and_bridged() {
     );
 }
 
-#[test]
-// A 60 s IMU gap while the wheels keep counting (issue 9 item 2).
-fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
+/// The base run with a 60 s IMU gap 40 s after departure (the wheels keep
+/// counting; about 180 m of path, the tool turning some 10° in it), processed
+/// with `extra`: how far its final chainage is from the clean run's, and its
+/// largest horizontal distance from the clean run after the gap, m.
+fn across_a_60_s_imu_gap(extra: &[&str]) -> (f64, f64) {
     let tmp = tempfile::tempdir().unwrap();
     let f = tmp.path().join("gap.mcap");
     let dep = departure_ns();
     let long = (dep + 40_000_000_000, dep + 100_000_000_000);
     rewrite_imu(&run(), &f, |s| !(long.0..long.1).contains(&s.timestamp_ns));
     let out = tmp.path().join("o.mcap");
-    assert_ok(&process(&f, &out, &[]));
-    // The wheels kept counting through the gap: the chainage of the run (about
-    // 180 m travelled in the gap) is the clean run's within 5 m (before the
-    // bridge it lost 165 m).
-    let d = smoothed(&out).last().unwrap().distance_m
-        - smoothed(clean_output()).last().unwrap().distance_m;
-    assert!(d.abs() < 5.0, "distance off by {d} m");
-    // Position against the clean run after the gap. The attitude is held
-    // across the gap and its uncertainty grown (0.01 rad per metre of path,
-    // at most 0.5 rad).
-    let clean: std::collections::BTreeMap<u64, NavState> = smoothed(clean_output())
-        .into_iter()
-        .map(|n| (n.timestamp_ns, n))
-        .collect();
+    assert_ok(&process(&f, &out, extra));
+    let (nav, clean) = (smoothed(&out), smoothed(clean_output()));
+    assert_eq!(
+        nav.last().unwrap().timestamp_ns,
+        clean.last().unwrap().timestamp_ns
+    );
+    let d = nav.last().unwrap().distance_m - clean.last().unwrap().distance_m;
+    let clean: std::collections::BTreeMap<u64, NavState> =
+        clean.into_iter().map(|n| (n.timestamp_ns, n)).collect();
     let mut after = 0.0f64;
-    for n in smoothed(&out) {
+    for n in &nav {
         if let Some(c) = clean.get(&n.timestamp_ns)
             && n.timestamp_ns >= long.1
         {
@@ -804,45 +835,35 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
         }
     }
     eprintln!(
-        "60 s IMU gap: chainage off {d:.2} m; max horizontal difference from the clean run after it {after:.1} m"
+        "60 s IMU gap {extra:?}: chainage off {d:.2} m; max horizontal difference from the clean run after it {after:.2} m"
     );
-    // The wheels carry the path, the re-levelling after the gap restores the
-    // roll the tool took in it, and the markers after it are accepted (the
-    // held heading's 0.5 rad widen the gate): the solution after the gap is
-    // the clean run's within 5 m (3.4 m max against truth today; it was
-    // ~100 m off while the gap's attitude uncertainty was added call by call
-    // and the wheels' updates in the gap "estimated" the held attitude).
+    (d, after)
+}
+
+#[test]
+// A 60 s IMU gap while the wheels keep counting (issue 9 items 2 and 3).
+fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
+    // The wheels kept counting through the gap: the chainage of the run is
+    // the clean run's within 5 m (before the bridge it lost 165 m). They carry
+    // the path along the held attitude (its uncertainty grown by 0.01 rad per
+    // metre of path, at most 0.5 rad), the re-levelling after the gap restores
+    // the roll the tool took in it, and the markers after it are accepted:
+    // the solution after the gap is the clean run's within 5 m (0.5 m today;
+    // ~100 m while the gap's attitude uncertainty was added call by call and
+    // the wheels' updates in the gap "estimated" the held attitude).
+    let (d, after) = across_a_60_s_imu_gap(&[]);
+    assert!(d.abs() < 5.0, "distance off by {d} m");
     assert!(after < 5.0, "{after} m from the clean run after the gap");
 }
 
 #[test]
 // The same gap with the odometer as position (zIII): the odometric point is
-// carried across it with the held attitude, then the run goes on.
+// carried across it with the held attitude, then the run goes on; the same
+// bounds (0.1 m after the gap today).
 fn odometer_as_position_navigates_across_an_imu_gap() {
-    let tmp = tempfile::tempdir().unwrap();
-    let f = tmp.path().join("gap.mcap");
-    let dep = departure_ns();
-    let long = (dep + 40_000_000_000, dep + 100_000_000_000);
-    rewrite_imu(&run(), &f, |s| !(long.0..long.1).contains(&s.timestamp_ns));
-    let out = tmp.path().join("o.mcap");
-    assert_ok(&process(&f, &out, &["--odometer", "position"]));
-    let nav = smoothed(&out);
-    let clean = smoothed(clean_output());
-    let (a, b) = (nav.last().unwrap(), clean.last().unwrap());
-    assert_eq!(a.timestamp_ns, b.timestamp_ns);
-    let d = a.distance_m - b.distance_m;
+    let (d, after) = across_a_60_s_imu_gap(&["--odometer", "position"]);
     assert!(d.abs() < 5.0, "distance off by {d} m");
-    // Printed, not bounded: as with the velocity mode (the test above), a bend
-    // turned inside the gap leaves a cross-track error of tens of metres or
-    // more for the markers to remove (issue 9 note).
-    let e = pignav::earth::enu_from(
-        &pignav::earth::Geodetic::from_deg(b.latitude_deg, b.longitude_deg, b.height_m),
-        &pignav::earth::Geodetic::from_deg(a.latitude_deg, a.longitude_deg, a.height_m),
-    );
-    eprintln!(
-        "60 s IMU gap, odometer as position: chainage off {d:.2} m, end {:.1} m from the clean run's",
-        e.norm()
-    );
+    assert!(after < 5.0, "{after} m from the clean run after the gap");
 }
 
 // ------------------------------------------------------------ 5. value faults
@@ -1238,4 +1259,90 @@ fn an_imu_gap_stands_out_in_the_separation_at_its_chainage() {
         .map(horiz)
         .fold(0.0, f64::max);
     assert!(in_gap_sep < 1.0, "{in_gap_sep} m");
+}
+
+/// Issue 9 Done when: the demo run cut at 50 %, at 90 % and at an arbitrary
+/// byte (and at 60 %) yields exactly the solution of its surviving data
+/// written whole (`recover`), and matches the full run's solution within the
+/// cut run's own reported uncertainty up to the cut (it lacks the markers
+/// after the cut, so its sigmas there are wider, which is what it reports).
+/// The 50 % cut ends in the launch trap, before departure: both the cut and
+/// the recovered file then fail with the same clear error.
+#[test]
+fn truncated_demo_runs_equal_their_recovered_data_and_the_full_run_within_sigma() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/demo");
+    let src = fixture.join("run.mcap");
+    let survey = fixture.join("markers.csv");
+    let run_on = |input: &Path, out: &Path| {
+        pignav(&[
+            "process",
+            input.to_str().unwrap(),
+            "--markers",
+            survey.to_str().unwrap(),
+            "-q",
+            "-o",
+            out.to_str().unwrap(),
+        ])
+    };
+    let full_out = tmp.path().join("full.nav.mcap");
+    assert_ok(&run_on(&src, &full_out));
+    let full: std::collections::BTreeMap<u64, NavState> = smoothed(&full_out)
+        .into_iter()
+        .map(|n| (n.timestamp_ns, n))
+        .collect();
+    let len = std::fs::metadata(&src).unwrap().len();
+    for (name, cut_at) in [
+        ("half", len / 2),
+        ("sixty", len * 6 / 10),
+        ("ninety", len * 9 / 10),
+        ("arbitrary", len * 731 / 1000 + 17),
+    ] {
+        let cut = tmp.path().join(format!("{name}.mcap"));
+        truncate(&src, &cut, cut_at);
+        let rec = tmp.path().join(format!("{name}.rec.mcap"));
+        ok(&[
+            "recover",
+            cut.to_str().unwrap(),
+            "-o",
+            rec.to_str().unwrap(),
+        ]);
+        let (out, out_rec) = (
+            tmp.path().join(format!("{name}.nav.mcap")),
+            tmp.path().join(format!("{name}.rec.nav.mcap")),
+        );
+        let (o, o_rec) = (run_on(&cut, &out), run_on(&rec, &out_rec));
+        if name == "half" {
+            let last = |e: String| e.lines().last().unwrap_or("").to_string();
+            let (e, e_rec) = (last(assert_fails(&o)), last(assert_fails(&o_rec)));
+            assert!(e.contains("never left the launch trap"), "{e}");
+            assert_eq!(e, e_rec);
+            continue;
+        }
+        assert_ok(&o);
+        assert_ok(&o_rec);
+        let (nav, nav_rec) = (smoothed(&out), smoothed(&out_rec));
+        assert_eq!(nav, nav_rec, "{name}: recovered data navigates differently");
+        assert!(nav.len() > 100, "{name}: {} epochs", nav.len());
+        let mut worst = 0.0f64;
+        for n in &nav {
+            let f = &full[&n.timestamp_ns];
+            let a = pignav::earth::Geodetic::from_deg(f.latitude_deg, f.longitude_deg, f.height_m);
+            let b = pignav::earth::Geodetic::from_deg(n.latitude_deg, n.longitude_deg, n.height_m);
+            let d = pignav::earth::enu_from(&a, &b);
+            let s = n.position_sigma_enu.unwrap();
+            // Per axis, in units of the cut run's 1σ (the full run's own error
+            // is smaller and correlated with it: 3σ bounds both together).
+            let z = (d.x / s.x)
+                .abs()
+                .max((d.y / s.y).abs())
+                .max((d.z / s.z).abs());
+            worst = worst.max(z);
+        }
+        eprintln!(
+            "{name}: cut at byte {cut_at}, {} epochs, worst |difference| {worst:.2} sigma",
+            nav.len()
+        );
+        assert!(worst < 3.0, "{name}: {worst} sigma from the full run");
+    }
 }

@@ -408,6 +408,67 @@ impl TrapBins {
     }
 }
 
+/// Departure from the IMU alone (a run without `/odometer`, navigated free
+/// inertial): the tool has left the trap at the first one-second bin whose
+/// mean specific force or angular rate departs from the mean of the quiet
+/// bins before it by more than [`MOTION_ACCEL_M_S2`] or [`MOTION_RATE_RAD_S`],
+/// once at least [`MOTION_MIN_QUIET_S`] quiet bins precede it. A bin that
+/// departs sooner, or shakes within itself (the vibration of the gas let-in,
+/// [`MOTION_MAX_SPREAD_M_S2`]), restarts the quiet stretch.
+#[derive(Clone, Debug, Default)]
+pub struct MotionDetector {
+    binner: Binner,
+    /// Mean specific force and angular rate of the quiet bins so far (the
+    /// last [`MOTION_MAX_QUIET_S`] of them).
+    quiet: std::collections::VecDeque<(Vector3<f64>, Vector3<f64>)>,
+}
+
+/// 1 mg: a pig's start (0.05-0.5 m/s²) crosses it within about a second; the
+/// 1 s mean of a quiet medium-grade IMU wanders by ~1e-4 m/s² (noise,
+/// warm-up drift over a minute: 20 µg).
+pub const MOTION_ACCEL_M_S2: f64 = 0.0098;
+/// 0.03 deg/s, some 7 times the Earth rate: far above a quiet gyro's 1 s mean.
+pub const MOTION_RATE_RAD_S: f64 = 5e-4;
+/// Within-bin spread of |f| above which a bin is vibration (the gas let-in
+/// shakes the tool by ~0.3 m/s²; a quiet IMU's samples spread by ~0.003).
+pub const MOTION_MAX_SPREAD_M_S2: f64 = 0.03;
+/// Quiet time needed before a departure counts, s.
+pub const MOTION_MIN_QUIET_S: usize = 60;
+const MOTION_MAX_QUIET_S: usize = 120;
+
+impl MotionDetector {
+    /// Feeds one sample; returns the departure time (the first sample time
+    /// of the first moving bin, ns) when found.
+    pub fn add(&mut self, s: &ImuIncrement) -> Option<u64> {
+        let bin = self.binner.add(s)?;
+        let (f, w) = (bin.mean_f(), bin.mean_w());
+        let n = self.quiet.len() as f64;
+        if n > 0.0 {
+            let (sf, sw) = self
+                .quiet
+                .iter()
+                .fold((Vector3::zeros(), Vector3::zeros()), |(a, b), (x, y)| {
+                    (a + x, b + y)
+                });
+            let moved =
+                (f - sf / n).norm() > MOTION_ACCEL_M_S2 || (w - sw / n).norm() > MOTION_RATE_RAD_S;
+            // Shaking within the bin is the gas let-in, not a start.
+            let shaking = bin.f_norm_std_m_s2 > MOTION_MAX_SPREAD_M_S2;
+            if moved || shaking {
+                if !shaking && self.quiet.len() >= MOTION_MIN_QUIET_S {
+                    return Some(bin.first_ns);
+                }
+                self.quiet.clear();
+            }
+        }
+        self.quiet.push_back((f, w));
+        if self.quiet.len() > MOTION_MAX_QUIET_S {
+            self.quiet.pop_front();
+        }
+        None
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -521,5 +582,50 @@ mod tests {
             "{p:?}"
         );
         assert!(p.notes[0].contains("no quiet interval"), "{:?}", p.notes);
+    }
+
+    #[test]
+    fn motion_is_found_after_the_quiet_not_in_the_vibration() {
+        // 100 s of quiet warm-up, 20 s of vibration (0.3 m/s² per sample), 300 s quiet, then a start
+        // with a = 0.2 m/s² · min(1, t/5 s) along x: the departure is the bin
+        // where the mean acceleration first passes 1 mg (within the first
+        // second of the ramp: 0.2 m/s² · t/5 > 0.0098 from t = 0.25 s),
+        // never at the vibration's onset (60 s of quiet precede it, but it
+        // shakes) nor in it.
+        let mut n = Noise(3);
+        let mut d = MotionDetector::default();
+        let dt = 0.01;
+        let f0 = Vector3::new(0.1, 0.2, 9.8);
+        let t_go = 420.0;
+        let mut found = None;
+        for k in 1..=50_000u64 {
+            let t = k as f64 * dt;
+            let sf = if (100.0..=120.0).contains(&t) {
+                0.3
+            } else {
+                3e-3
+            };
+            let a = if t > t_go {
+                0.2 * ((t - t_go) / 5.0).min(1.0)
+            } else {
+                0.0
+            };
+            let f = f0 + Vector3::new(a, 0.0, 0.0) + Vector3::from_fn(|_, _| n.gauss(sf));
+            let s = ImuIncrement {
+                t_ns: k * 10_000_000,
+                dt_s: dt,
+                dtheta_rad: Vector3::new(3e-5, 4e-5, 5e-5) * dt,
+                dv_m_s: f * dt,
+            };
+            if let Some(t_ns) = d.add(&s) {
+                found = Some(t_ns);
+                break;
+            }
+        }
+        let t = found.expect("departure found") as f64 * 1e-9;
+        assert!(
+            (t_go - 0.01..=t_go + 1.0).contains(&t),
+            "departure at {t} s"
+        );
     }
 }

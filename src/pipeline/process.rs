@@ -274,6 +274,8 @@ impl Source for InputSource {
 struct TrapAligner {
     bins: Box<TrapBins>,
     first_ticks: Option<Vec<i64>>,
+    /// A run without `/odometer` (free inertial): departure from the IMU.
+    motion: Option<Box<crate::align::trap::MotionDetector>>,
     /// The samples of the last `DEPARTURE_MARGIN_NS`, not yet in `bins`.
     recent: VecDeque<ImuIncrement>,
     launch_start: Geodetic,
@@ -311,6 +313,11 @@ impl TrapAligner {
             Some(f) if f.as_slice() == ticks => return Ok(None),
             Some(_) => {}
         }
+        self.depart(t_move_ns).map(Some)
+    }
+
+    /// Aligns for a departure (first motion) at `t_move_ns`.
+    fn depart(&mut self, t_move_ns: u64) -> Result<Departure> {
         // Align on the quiet interval ending DEPARTURE_MARGIN_NS before the first
         // motion, while the tool surely stood still; start there with zero velocity.
         let t0 = t_move_ns.saturating_sub(DEPARTURE_MARGIN_NS);
@@ -340,7 +347,7 @@ impl TrapAligner {
             .front()
             .map(|s| s.t_ns.saturating_sub((s.dt_s * 1e9).round() as u64))
             .unwrap_or(t0);
-        Ok(Some(Departure {
+        Ok(Departure {
             start: NavState {
                 t_ns: t_start,
                 pos: self.launch_start,
@@ -358,7 +365,7 @@ impl TrapAligner {
                 heading_source: la.heading_source.clone(),
                 launch: Some(Box::new(la)),
             },
-        }))
+        })
     }
 }
 
@@ -968,7 +975,14 @@ impl Stage for ForwardStage {
             }
             match &mut self.phase {
                 FwdPhase::Trap(trap) => match input {
-                    Input::Imu(s) => trap.imu(s),
+                    Input::Imu(s) => {
+                        let moved = trap.motion.as_mut().and_then(|m| m.add(&s));
+                        trap.imu(s);
+                        if let Some(t_move) = moved {
+                            let d = trap.depart(t_move)?;
+                            self.depart(d, &mut outs)?;
+                        }
+                    }
                     Input::Odometer { t_ns, ticks } => {
                         if let Some(d) = trap.odometer(t_ns, &ticks)? {
                             self.depart(d, &mut outs)?;
@@ -995,6 +1009,11 @@ impl Stage for ForwardStage {
 
     fn finish(&mut self, out: &mut Emitter<Vec<PassOut>>) -> Result<()> {
         match std::mem::replace(&mut self.phase, FwdPhase::Finished) {
+            FwdPhase::Trap(t) if t.motion.is_some() => {
+                bail!(
+                    "no /odometer, and the IMU shows no departure from the launch trap (a change of 1 mg or 0.03 deg/s after 60 s of quiet)"
+                )
+            }
             FwdPhase::Trap(t) if t.first_ticks.is_none() => {
                 bail!(
                     "topic /odometer has no samples: departure from the launch trap cannot be found"
@@ -1262,9 +1281,26 @@ pub fn process(
     }
     let summary = &index.summary;
     let (launch_start, launch_end) = survey.launch_points(survey_path)?;
-    crate::io::require_topics(input, summary, &["/imu", "/odometer"])?;
+    // Free inertial (`--aiding none`) needs no odometer: departure then comes
+    // from the IMU (`align::trap::MotionDetector`).
+    let has_odometer = summary
+        .message_count_by_topic
+        .get("/odometer")
+        .is_some_and(|n| *n > 0);
+    if opts.aiding == Aiding::None && !has_odometer {
+        crate::io::require_topics(input, summary, &["/imu"])?;
+    } else {
+        crate::io::require_topics(input, summary, &["/imu", "/odometer"]).map_err(|e| {
+            anyhow::anyhow!("{e} (a free-inertial solution, --aiding none, needs none)")
+        })?;
+    }
     let run_meta = crate::io::scan::metadata_of(input, summary, "pignav.run")?.unwrap_or_default();
-    let meters_per_tick = crate::io::meters_per_tick(input, &run_meta)?;
+    let meters_per_tick = if has_odometer {
+        crate::io::meters_per_tick(input, &run_meta)?
+    } else {
+        // Unused without wheels: a positive stand-in when the metadata has none.
+        crate::io::meters_per_tick(input, &run_meta).unwrap_or(0.003)
+    };
     // The wheels run on the pipe wall: their distance from the axis is about
     // half the outer diameter (the wall's thickness is within the tolerance).
     let wheel_radius_m = match run_meta.get("pipe.outer_diameter_m") {
@@ -1331,6 +1367,7 @@ pub fn process(
                 phase: FwdPhase::Trap(TrapAligner {
                     bins: Box::default(),
                     first_ticks: None,
+                    motion: (!has_odometer).then(Box::default),
                     recent: VecDeque::new(),
                     launch_start,
                     at: LaunchPoint::of_survey(&survey, &launch_start, &launch_end),
@@ -1487,6 +1524,8 @@ pub fn process(
             .map_err(|_| anyhow::anyhow!("the marker check of {} panicked", input.display()))?;
         let check = match checked {
             Ok(c) => Some(c),
+            // Free inertial without wheels: no markers are used, nothing to check.
+            Err(_) if !has_odometer => None,
             Err(e) => {
                 let text = format!(
                     "check-markers could not run ({e}): the marker verdicts rest on the gate alone"
