@@ -60,6 +60,7 @@ impl OdometerMode {
         }
     }
 }
+
 /// Gaps at least this long end with a re-levelling (s): the tool may have
 /// rolled by tens of degrees while the gyros were silent, too much for the
 /// small-angle error model to absorb.
@@ -447,9 +448,9 @@ impl Ekf {
     /// with the estimated attitude, should point up; the nav-frame rotation
     /// that makes it so corrects the tilt the tool took in the gap (roll
     /// chiefly), leaving the heading. The velocity, integrated meanwhile with
-    /// that tilt, is set from the odometer along the new body axis. Tilt and
-    /// velocity restart from their own uncertainty, uncorrelated; the heading
-    /// keeps the gap's.
+    /// that tilt, is set from the odometer along the new body axis. The tilt
+    /// restarts from its own uncertainty; the velocity's follows the attitude
+    /// error (see [`relevel_covariance`]); the heading keeps the gap's.
     fn relevel_with(&mut self, mean_f_n_m_s2: &Vector3<f64>) -> anyhow::Result<()> {
         let Some(r) = UnitQuaternion::rotation_between(mean_f_n_m_s2, &Vector3::z()) else {
             return Ok(());
@@ -459,15 +460,28 @@ impl Ekf {
         let axis_n = self.state.att * Vector3::x();
         self.state.vel_enu_m_s = speed * axis_n;
         let t = self.state.t_ns;
-        let res = match &mut self.p {
-            Covariance::Velocity(p) => relevel_covariance(p, &self.state.vel_enu_m_s, &axis_n),
-            Covariance::Position(p) => relevel_covariance(p, &self.state.vel_enu_m_s, &axis_n),
+        let v = self.state.vel_enu_m_s;
+        let done = match &mut self.p {
+            Covariance::Velocity(p) => relevel_covariance(p, &v, &axis_n),
+            Covariance::Position(p) => relevel_covariance(p, &v, &axis_n),
         };
-        res.ok_or_else(|| {
-            anyhow::anyhow!(
-                "covariance at the re-levelling after a gap, t={t} ns: not positive definite"
-            )
-        })?;
+        if done.is_none() {
+            // Not positive definite (a degenerate covariance from damaged
+            // input): tilt and velocity restart uncorrelated instead.
+            let tilt = RELEVEL_TILT_SIGMA_RAD.powi(2);
+            let v2 = (0.05 + 0.05 * speed + 0.5 * v.norm()).powi(2);
+            let (idx, var) = (
+                [ATT, ATT + 1, VEL, VEL + 1, VEL + 2],
+                [tilt, tilt, v2, v2, v2],
+            );
+            match &mut self.p {
+                Covariance::Velocity(p) => p.set_variances(&idx, &var),
+                Covariance::Position(p) => p.set_variances(&idx, &var),
+            }
+            .map_err(|e| {
+                anyhow::anyhow!("covariance at the re-levelling after a gap, t={t} ns: {e:?}")
+            })?;
+        }
         // The odometer window now open began before the re-levelling: its
         // INS displacement mixes both attitudes, so it is used without update.
         self.relevel_pending_window = true;
