@@ -1287,10 +1287,9 @@ pub fn process(
         .message_count_by_topic
         .get("/odometer")
         .is_some_and(|n| *n > 0);
-    if opts.aiding == Aiding::None && !has_odometer {
-        crate::io::require_topics(input, summary, &["/imu"])?;
-    } else {
-        crate::io::require_topics(input, summary, &["/imu", "/odometer"]).map_err(|e| {
+    crate::io::require_topics(input, summary, &["/imu"])?;
+    if opts.aiding != Aiding::None {
+        crate::io::require_topics(input, summary, &["/odometer"]).map_err(|e| {
             anyhow::anyhow!("{e} (a free-inertial solution, --aiding none, needs none)")
         })?;
     }
