@@ -163,6 +163,17 @@ enum Covariance {
     Position(UdCovariance<N_DR>),
 }
 
+/// `$body` on the covariance of either size, bound to `$p` (the same code
+/// for both arms, generic over the state count).
+macro_rules! on_cov {
+    ($cov:expr, $p:ident => $body:expr) => {
+        match $cov {
+            Covariance::Velocity($p) => $body,
+            Covariance::Position($p) => $body,
+        }
+    };
+}
+
 /// The filter: mechanization, covariance, sensor compensation.
 #[derive(Clone, Debug)]
 pub struct Ekf {
@@ -461,10 +472,7 @@ impl Ekf {
         self.state.vel_enu_m_s = speed * axis_n;
         let t = self.state.t_ns;
         let v = self.state.vel_enu_m_s;
-        let done = match &mut self.p {
-            Covariance::Velocity(p) => relevel_covariance(p, &v, &axis_n),
-            Covariance::Position(p) => relevel_covariance(p, &v, &axis_n),
-        };
+        let done = on_cov!(&mut self.p, p => relevel_covariance(p, &v, &axis_n));
         if done.is_none() {
             // Not positive definite (a degenerate covariance from damaged
             // input): tilt and velocity restart uncorrelated instead.
@@ -474,11 +482,7 @@ impl Ekf {
                 [ATT, ATT + 1, VEL, VEL + 1, VEL + 2],
                 [tilt, tilt, v2, v2, v2],
             );
-            match &mut self.p {
-                Covariance::Velocity(p) => p.set_variances(&idx, &var),
-                Covariance::Position(p) => p.set_variances(&idx, &var),
-            }
-            .map_err(|e| {
+            on_cov!(&mut self.p, p => p.set_variances(&idx, &var)).map_err(|e| {
                 anyhow::anyhow!("covariance at the re-levelling after a gap, t={t} ns: {e:?}")
             })?;
         }
@@ -594,11 +598,7 @@ impl Ekf {
         }
         let lin = self.linearization(&(self.cov_dv_b / dt));
         let (class, dir) = (&self.cfg.class, self.direction);
-        match &mut self.p {
-            Covariance::Velocity(p) => time_step(p, &lin, class, dir, dt),
-            Covariance::Position(p) => time_step(p, &lin, class, dir, dt),
-        }
-        .map_err(|e| {
+        on_cov!(&mut self.p, p => time_step(p, &lin, class, dir, dt)).map_err(|e| {
             anyhow::anyhow!("covariance time update at t={} ns: {e:?}", self.state.t_ns)
         })?;
         self.cov_dt_s = 0.0;
@@ -908,18 +908,13 @@ impl Ekf {
     /// Covariance of the navigation errors (δr ENU m, δv m/s, φ rad): the
     /// block the forward–backward merge combines.
     pub fn nav_covariance(&self) -> SMatrix<f64, 9, 9> {
-        match &self.p {
-            Covariance::Velocity(p) => p.covariance().fixed_view::<9, 9>(POS, POS).into_owned(),
-            Covariance::Position(p) => p.covariance().fixed_view::<9, 9>(POS, POS).into_owned(),
-        }
+        on_cov!(&self.p, p => p.covariance().fixed_view::<9, 9>(POS, POS).into_owned())
     }
 
     /// 1σ position (E, N, U, m) and attitude (about E, N, U, rad) uncertainty.
     pub fn sigmas(&self) -> (Vector3<f64>, Vector3<f64>) {
-        let d: SVector<f64, 9> = match &self.p {
-            Covariance::Velocity(p) => p.diagonal_variances().fixed_rows::<9>(0).into_owned(),
-            Covariance::Position(p) => p.diagonal_variances().fixed_rows::<9>(0).into_owned(),
-        };
+        let d: SVector<f64, 9> =
+            on_cov!(&self.p, p => p.diagonal_variances().fixed_rows::<9>(0).into_owned());
         (
             Vector3::new(d[POS], d[POS + 1], d[POS + 2]).map(f64::sqrt),
             Vector3::new(d[ATT], d[ATT + 1], d[ATT + 2]).map(f64::sqrt),
