@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::sync::OnceLock;
 
-use common::{ok, pignav, rewrite, rewrite_imu, rewrite_odometer, truncate};
+use common::{
+    flagged_windows, ok, pignav, rewrite, rewrite_imu, rewrite_odometer, truncate, worst_flagged,
+};
 use foxglove::messages::Log;
 use pignav::io::{IndexedMessages, Order, read_summary, scan};
 use pignav::msg::{MarkerResidual, NavState};
@@ -1073,25 +1075,11 @@ fn an_odometer_fault_stands_out_in_the_innovations_at_its_chainage() {
     };
     let (da, db) = (at(ta), at(tb));
     assert!(db - da > 50.0, "the fault spans {da}-{db} m");
-    let w: Vec<pignav::msg::InnovationWindow> =
-        IndexedMessages::open(&out, &["/nav/innovations"], None, Order::Forward)
-            .unwrap()
-            .map(|m| m.unwrap().decode().unwrap())
-            .collect();
-    let flagged: Vec<_> = w
-        .iter()
-        .filter(|w| {
-            w.measurement == "odometer_velocity" && pignav::pipeline::innovations::window_flagged(w)
-        })
-        .collect();
+    let flagged = flagged_windows(&out, "odometer_velocity");
     // One window of slack each side: the windows are 100 m bins and the
     // chainage is the faulty odometer's.
     for pass in ["forward", "backward"] {
-        let worst = flagged
-            .iter()
-            .filter(|w| w.pass == pass)
-            .max_by(|a, b| a.ratio.total_cmp(&b.ratio))
-            .unwrap_or_else(|| panic!("{pass}: nothing flagged"));
+        let worst = worst_flagged(&flagged, pass);
         assert!(
             worst.end_distance_m > da - 100.0 && worst.start_distance_m < db + 100.0,
             "{pass} peak {worst:?} away from the fault at {da:.0}-{db:.0} m"
@@ -1107,17 +1095,6 @@ fn an_odometer_fault_stands_out_in_the_innovations_at_its_chainage() {
             "flagged {w:?} before the fault at {da:.0}-{db:.0} m"
         );
     }
-}
-
-/// Windows of `measurement` flagged by the innovation test in `out`.
-fn flagged_windows(out: &Path, measurement: &str) -> Vec<pignav::msg::InnovationWindow> {
-    IndexedMessages::open(out, &["/nav/innovations"], None, Order::Forward)
-        .unwrap()
-        .map(|m| m.unwrap().decode().unwrap())
-        .filter(|w: &pignav::msg::InnovationWindow| {
-            w.measurement == measurement && pignav::pipeline::innovations::window_flagged(w)
-        })
-        .collect()
 }
 
 /// The fixture's own stuck wheel (the simulator's: wheel 0 frozen from 910
@@ -1166,11 +1143,7 @@ fn a_stuck_wheel_stands_out_in_the_innovations_when_exclusion_is_off() {
         w.end_distance_m > a - 100.0 && w.start_distance_m < b + 100.0
     };
     for pass in ["forward", "backward"] {
-        let worst = flagged
-            .iter()
-            .filter(|w| w.pass == pass)
-            .max_by(|a, b| a.ratio.total_cmp(&b.ratio))
-            .unwrap_or_else(|| panic!("{pass}: nothing flagged"));
+        let worst = worst_flagged(&flagged, pass);
         assert!(
             near(worst, stuck),
             "{pass} peak {worst:?} away from the stuck wheel at {stuck:?} m"

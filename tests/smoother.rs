@@ -438,15 +438,7 @@ fn an_ungated_blunder_stands_out_at_its_chainage() {
     let m = r.iter().find(|r| r.marker_id == "M002").unwrap();
     assert!(m.used, "gating is off: {m:?}");
     let d = m.distance_m;
-    let w: Vec<pignav::msg::InnovationWindow> =
-        IndexedMessages::open(&out, &["/nav/innovations"], None, Order::Forward)
-            .unwrap()
-            .map(|m| m.unwrap().decode().unwrap())
-            .collect();
-    let flagged: Vec<_> = w
-        .iter()
-        .filter(|w| w.measurement == "marker" && pignav::pipeline::innovations::window_flagged(w))
-        .collect();
+    let flagged = common::flagged_windows(&out, "marker");
     // The blunder's own window is flagged (the first filter to meet it sees
     // a 20 m innovation against sub-metre sigmas).
     assert!(
@@ -471,16 +463,7 @@ fn an_ungated_blunder_stands_out_at_its_chainage() {
     // Gated (the default), the blunder is rejected and no marker window stands out.
     let out = tmp.path().join("gated.mcap");
     process(&bad, &out, &["--innovation-window-m", "100"]);
-    let flagged = IndexedMessages::open(&out, &["/nav/innovations"], None, Order::Forward)
-        .unwrap()
-        .map(|m| {
-            m.unwrap()
-                .decode::<pignav::msg::InnovationWindow>()
-                .unwrap()
-        })
-        .filter(|w| w.measurement == "marker" && pignav::pipeline::innovations::window_flagged(w))
-        .count();
-    assert_eq!(flagged, 0);
+    assert_eq!(common::flagged_windows(&out, "marker").len(), 0);
 }
 
 #[test]

@@ -125,3 +125,28 @@ pub fn truncate(src: &Path, dst: &Path, len: u64) {
     let data = std::fs::read(src).unwrap();
     std::fs::write(dst, &data[..len as usize]).unwrap();
 }
+
+/// The windows of `measurement` in `out`'s `/nav/innovations` that the
+/// innovation test flags (`innovations::window_flagged`).
+pub fn flagged_windows(out: &Path, measurement: &str) -> Vec<pignav::msg::InnovationWindow> {
+    use pignav::io::{IndexedMessages, Order};
+    IndexedMessages::open(out, &["/nav/innovations"], None, Order::Forward)
+        .unwrap()
+        .map(|m| m.unwrap().decode().unwrap())
+        .filter(|w: &pignav::msg::InnovationWindow| {
+            w.measurement == measurement && pignav::pipeline::innovations::window_flagged(w)
+        })
+        .collect()
+}
+
+/// The flagged window of `pass` with the largest NIS ratio (panics if none).
+pub fn worst_flagged<'a>(
+    flagged: &'a [pignav::msg::InnovationWindow],
+    pass: &str,
+) -> &'a pignav::msg::InnovationWindow {
+    flagged
+        .iter()
+        .filter(|w| w.pass == pass)
+        .max_by(|a, b| a.ratio.total_cmp(&b.ratio))
+        .unwrap_or_else(|| panic!("{pass}: nothing flagged"))
+}
