@@ -14,17 +14,19 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::io::Write as _;
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use serde_json::{Value, json};
 
 use crate::earth::{Geodetic, enu_from, geodetic_at_enu};
+use crate::io::spill::{Spill, SpillReader, SpillWriter};
 use crate::io::{IndexedMessages, Order, ensure_distinct, read_summary};
 use crate::msg::{MarkerResidual, NavState};
 use crate::report::centreline::{
-    Bend, BendConfig, CentrelinePoint, NavSample, bends, centreline, decimate,
+    Bend, BendConfig, BendScan, CentrelinePoint, CentrelineStream, FitPoint, NavSample,
 };
 
 /// Output format.
@@ -91,31 +93,54 @@ pub(crate) fn verdict_of(r: &MarkerResidual) -> String {
     crate::markers::gate_outcome(r.used, &r.reason)
 }
 
-/// The navigated position at `t_ns`, linear in ENU between the two
-/// neighbouring epochs (clamped to the run).
-fn position_at(samples: &[NavSample], t_ns: u64) -> Option<Geodetic> {
-    let geo = |s: &NavSample| Geodetic::from_deg(s.latitude_deg, s.longitude_deg, s.height_m);
-    let i = samples.partition_point(|s| s.t_ns < t_ns);
-    match (
-        i.checked_sub(1).and_then(|j| samples.get(j)),
-        samples.get(i),
-    ) {
-        (Some(a), Some(b)) if b.t_ns > a.t_ns => {
-            let w = (t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64;
-            let (pa, pb) = (geo(a), geo(b));
+/// Width of a spilled `/nav/smoothed` epoch: timestamp (ns, as the bits of
+/// the f64), latitude, longitude deg, height m.
+const EPOCH_W: usize = 4;
+
+fn epoch_record(s: &NavSample) -> [f64; EPOCH_W] {
+    [
+        f64::from_bits(s.t_ns),
+        s.latitude_deg,
+        s.longitude_deg,
+        s.height_m,
+    ]
+}
+
+/// The navigated position at `t_ns` from the spilled epochs (time order),
+/// linear in ENU between the two neighbouring epochs (clamped to the run).
+fn position_at(r: &mut SpillReader<EPOCH_W>, n: u64, t_ns: u64) -> Result<Option<Geodetic>> {
+    let t = |x: &[f64; EPOCH_W]| x[0].to_bits();
+    let geo = |x: &[f64; EPOCH_W]| Geodetic::from_deg(x[1], x[2], x[3]);
+    // The first epoch at or after t_ns.
+    let (mut lo, mut hi) = (0, n);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if t(&r.get(mid)?) < t_ns {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    let a = if lo > 0 { Some(r.get(lo - 1)?) } else { None };
+    let b = if lo < n { Some(r.get(lo)?) } else { None };
+    Ok(match (a, b) {
+        (Some(a), Some(b)) if t(&b) > t(&a) => {
+            let w = (t_ns - t(&a)) as f64 / (t(&b) - t(&a)) as f64;
+            let (pa, pb) = (geo(&a), geo(&b));
             Some(geodetic_at_enu(&pa, &(enu_from(&pa, &pb) * w)))
         }
-        (_, Some(b)) => Some(geo(b)),
-        (Some(a), None) => Some(geo(a)),
+        (_, Some(b)) => Some(geo(&b)),
+        (Some(a), None) => Some(geo(&a)),
         (None, None) => None,
-    }
+    })
 }
 
 /// The survey points of `/nav/route` and `/nav/markers`, in the order first
-/// seen; heights of route points from `samples` (may be empty).
+/// seen; heights of route points from `nav_at`, the navigated position at a
+/// pass time (None: unknown).
 pub(crate) fn read_markers(
     input: &Path,
-    samples: &[NavSample],
+    nav_at: &mut dyn FnMut(u64) -> Result<Option<Geodetic>>,
     has: &dyn Fn(&str) -> bool,
 ) -> Result<Vec<Marker>> {
     let mut out: BTreeMap<String, Marker> = BTreeMap::new();
@@ -177,7 +202,7 @@ pub(crate) fn read_markers(
                 // The survey point is the navigated position at the pass
                 // (interpolated in time as `process` does) plus the residual;
                 // its height is missing from /nav/route.
-                if let Some(nav) = position_at(samples, r.pass_time_ns) {
+                if let Some(nav) = nav_at(r.pass_time_ns)? {
                     let p = geodetic_at_enu(&nav, &nalgebra::Vector3::new(res.x, res.y, res.z));
                     let h = p.height_m;
                     match &mut e.position {
@@ -199,34 +224,28 @@ fn round(x: f64, decimals: i32) -> f64 {
     (x * f).round() / f
 }
 
-fn csv_text(points: &[CentrelinePoint]) -> String {
-    let mut s = String::with_capacity(200 * (points.len() + 1));
-    s.push_str(CSV_HEADER);
-    s.push('\n');
-    for p in points {
-        let _ = writeln!(
-            s,
-            "{:.3},{},{:.9},{:.9},{:.4},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e}",
-            p.distance_m,
-            p.t_ns,
-            p.latitude_deg,
-            p.longitude_deg,
-            p.height_m,
-            p.heading_deg,
-            p.pitch_deg,
-            p.roll_deg,
-            p.sigma_east_m,
-            p.sigma_north_m,
-            p.sigma_up_m,
-            p.curvature_h_per_m,
-            p.curvature_v_per_m,
-            p.curvature_per_m,
-            p.strain_h,
-            p.strain_v,
-            p.strain
-        );
-    }
-    s
+fn write_csv_point(w: &mut impl Write, p: &CentrelinePoint) -> std::io::Result<()> {
+    writeln!(
+        w,
+        "{:.3},{},{:.9},{:.9},{:.4},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e}",
+        p.distance_m,
+        p.t_ns,
+        p.latitude_deg,
+        p.longitude_deg,
+        p.height_m,
+        p.heading_deg,
+        p.pitch_deg,
+        p.roll_deg,
+        p.sigma_east_m,
+        p.sigma_north_m,
+        p.sigma_up_m,
+        p.curvature_h_per_m,
+        p.curvature_v_per_m,
+        p.curvature_per_m,
+        p.strain_h,
+        p.strain_v,
+        p.strain
+    )
 }
 
 fn bends_text(b: &[Bend]) -> String {
@@ -262,13 +281,139 @@ fn coord(p: &CentrelinePoint) -> [f64; 3] {
     ]
 }
 
-/// The centreline points spanning a bend (at least two).
-fn bend_points<'a>(line: &'a [CentrelinePoint], b: &Bend) -> &'a [CentrelinePoint] {
-    let i0 = line
-        .partition_point(|p| p.distance_m < b.start_m)
-        .saturating_sub(1);
-    let i1 = (line.partition_point(|p| p.distance_m <= b.end_m) + 1).min(line.len());
-    &line[i0.min(i1.saturating_sub(2))..i1]
+/// Width of a [`LineSpill`] record: the decimation frame x, y, z (m), the
+/// output coordinate (lon, lat deg, height m, rounded), the chainage (m).
+const LINE_W: usize = 7;
+
+/// The centreline spilled to a temporary file for the GeoJSON and KML line
+/// and bends: what [`decimate`](crate::report::centreline::decimate) and the
+/// bend geometry need of each point, computed as they compute it.
+struct LineSpill {
+    w: SpillWriter<LINE_W>,
+    /// First point: latitude, longitude deg, height m; metres per degree of longitude.
+    origin: Option<([f64; 3], f64)>,
+}
+
+impl LineSpill {
+    fn create(dir: &Path) -> Result<Self> {
+        Ok(Self {
+            w: SpillWriter::create(dir, "export")?,
+            origin: None,
+        })
+    }
+
+    fn push(&mut self, p: &CentrelinePoint) -> Result<()> {
+        let m_per_deg_lat = 111_320.0;
+        let (o, m_per_deg_lon) = *self.origin.get_or_insert_with(|| {
+            (
+                [p.latitude_deg, p.longitude_deg, p.height_m],
+                m_per_deg_lat * p.latitude_deg.to_radians().cos(),
+            )
+        });
+        let c = coord(p);
+        self.w.push(&[
+            (p.longitude_deg - o[1]) * m_per_deg_lon,
+            (p.latitude_deg - o[0]) * m_per_deg_lat,
+            p.height_m - o[2],
+            c[0],
+            c[1],
+            c[2],
+            p.distance_m,
+        ])
+    }
+}
+
+fn rec_xyz(r: &[f64; LINE_W]) -> nalgebra::Vector3<f64> {
+    nalgebra::Vector3::new(r[0], r[1], r[2])
+}
+
+fn rec_coord(r: &[f64; LINE_W]) -> [f64; 3] {
+    [r[3], r[4], r[5]]
+}
+
+/// The coordinates of the points Douglas-Peucker decimation keeps, in order:
+/// the same points as [`decimate`](crate::report::centreline::decimate) keeps
+/// (each chord split at its farthest point, the first farthest on ties),
+/// depth first over the spill, holding only the stack of chords.
+fn decimated(
+    line: &Spill<LINE_W>,
+    tol_m: f64,
+    mut emit: impl FnMut([f64; 3]) -> Result<()>,
+) -> Result<()> {
+    let n = line.len();
+    let mut r = line.reader(false)?;
+    if n <= 2 {
+        for i in 0..n {
+            emit(rec_coord(&r.get(i)?))?;
+        }
+        return Ok(());
+    }
+    enum Job {
+        Chord(u64, u64),
+        Emit(u64),
+    }
+    emit(rec_coord(&r.get(0)?))?;
+    let mut stack = vec![Job::Chord(0, n - 1)];
+    while let Some(job) = stack.pop() {
+        match job {
+            Job::Emit(i) => emit(rec_coord(&r.get(i)?))?,
+            Job::Chord(a, b) => {
+                if b <= a + 1 {
+                    continue;
+                }
+                crate::interrupt::check()?;
+                let xb = rec_xyz(&r.get(b)?);
+                let xa = rec_xyz(&r.get(a)?);
+                let chord = xb - xa;
+                let len = chord.norm();
+                let (mut worst, mut at) = (0.0, a);
+                for i in a + 1..b {
+                    let v = rec_xyz(&r.get(i)?) - xa;
+                    let d = if len > 0.0 {
+                        v.cross(&chord).norm() / len
+                    } else {
+                        v.norm()
+                    };
+                    if d > worst {
+                        worst = d;
+                        at = i;
+                    }
+                }
+                if worst > tol_m {
+                    stack.push(Job::Chord(at, b));
+                    stack.push(Job::Emit(at));
+                    stack.push(Job::Chord(a, at));
+                }
+            }
+        }
+    }
+    emit(rec_coord(&r.get(n - 1)?))
+}
+
+/// First index of the spilled line whose chainage fails `pred` (chainage
+/// increases along the line).
+fn partition_point(r: &mut SpillReader<LINE_W>, n: u64, pred: impl Fn(f64) -> bool) -> Result<u64> {
+    let (mut lo, mut hi) = (0, n);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if pred(r.get(mid)?[6]) {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    Ok(lo)
+}
+
+/// The coordinates of the centreline points spanning a bend (at least two).
+fn bend_coords(line: &Spill<LINE_W>, b: &Bend) -> Result<Vec<[f64; 3]>> {
+    let n = line.len();
+    let mut r = line.reader(false)?;
+    let i0 = partition_point(&mut r, n, |d| d < b.start_m)?.saturating_sub(1);
+    let i1 = (partition_point(&mut r, n, |d| d <= b.end_m)? + 1).min(n);
+    (i0.min(i1.saturating_sub(2))..i1)
+        .map(|i| Ok(rec_coord(&r.get(i)?)))
+        .collect()
 }
 
 fn bend_properties(b: &Bend) -> Value {
@@ -287,68 +432,88 @@ fn bend_properties(b: &Bend) -> Value {
     })
 }
 
-fn geojson_text(
-    line: &[CentrelinePoint],
-    keep: &[usize],
+/// The chainage of the first and last centreline points, m.
+fn line_ends(line: &Spill<LINE_W>) -> Result<(f64, f64)> {
+    let mut r = line.reader(false)?;
+    let n = line.len();
+    Ok((r.get(0)?[6], r.get(n - 1)?[6]))
+}
+
+/// The GeoJSON FeatureCollection, written as it is made (compact, keys in
+/// serde_json's sorted order, as one `serde_json::to_string` of the whole).
+fn write_geojson(
+    w: &mut impl Write,
+    line: &Spill<LINE_W>,
     markers: &[Marker],
     bend_list: &[Bend],
     d_m: f64,
-) -> Result<String> {
-    let mut features = vec![json!({
-        "type": "Feature",
-        "properties": {
-            "feature": "centreline",
-            "start_m": line.first().map_or(0.0, |p| round(p.distance_m, 3)),
-            "end_m": line.last().map_or(0.0, |p| round(p.distance_m, 3)),
-            "tolerance_m": LINE_TOLERANCE_M,
-            "outer_diameter_m": d_m,
-            "height": "WGS84 ellipsoidal, m",
-        },
-        "geometry": {
-            "type": "LineString",
-            "coordinates": keep.iter().map(|&i| coord(&line[i])).collect::<Vec<_>>(),
-        },
-    })];
+) -> Result<()> {
+    let (start_m, end_m) = line_ends(line)?;
+    let properties = json!({
+        "feature": "centreline",
+        "start_m": round(start_m, 3),
+        "end_m": round(end_m, 3),
+        "tolerance_m": LINE_TOLERANCE_M,
+        "outer_diameter_m": d_m,
+        "height": "WGS84 ellipsoidal, m",
+    });
+    w.write_all(b"{\"features\":[{\"geometry\":{\"coordinates\":[")?;
+    let mut first = true;
+    decimated(line, LINE_TOLERANCE_M, |c| {
+        if !first {
+            w.write_all(b",")?;
+        }
+        first = false;
+        serde_json::to_writer(&mut *w, &json!(c))?;
+        Ok(())
+    })?;
+    w.write_all(b"],\"type\":\"LineString\"},\"properties\":")?;
+    serde_json::to_writer(&mut *w, &properties)?;
+    w.write_all(b",\"type\":\"Feature\"}")?;
     for m in markers {
         let Some(pos) = m.position else { continue };
         let mut c = vec![round(pos[0], 9), round(pos[1], 9)];
         if pos[2].is_finite() {
             c.push(round(pos[2], 3));
         }
-        features.push(json!({
-            "type": "Feature",
-            "properties": {
-                "feature": "marker",
-                "id": m.id,
-                "name": m.id,
-                "kind": m.kind,
-                "verdict": m.verdict,
-                "used": m.used,
-                "reason": m.reason,
-                "distance_m": m.distance_m.map(|d| round(d, 3)),
-                "residual_e_m": m.residual_enu_m.map(|r| round(r[0], 4)),
-                "residual_n_m": m.residual_enu_m.map(|r| round(r[1], 4)),
-                "residual_u_m": m.residual_enu_m.map(|r| round(r[2], 4)),
-            },
-            "geometry": {"type": "Point", "coordinates": c},
-        }));
+        w.write_all(b",")?;
+        serde_json::to_writer(
+            &mut *w,
+            &json!({
+                "type": "Feature",
+                "properties": {
+                    "feature": "marker",
+                    "id": m.id,
+                    "name": m.id,
+                    "kind": m.kind,
+                    "verdict": m.verdict,
+                    "used": m.used,
+                    "reason": m.reason,
+                    "distance_m": m.distance_m.map(|d| round(d, 3)),
+                    "residual_e_m": m.residual_enu_m.map(|r| round(r[0], 4)),
+                    "residual_n_m": m.residual_enu_m.map(|r| round(r[1], 4)),
+                    "residual_u_m": m.residual_enu_m.map(|r| round(r[2], 4)),
+                },
+                "geometry": {"type": "Point", "coordinates": c},
+            }),
+        )?;
     }
     for b in bend_list {
-        features.push(json!({
-            "type": "Feature",
-            "properties": bend_properties(b),
-            "geometry": {
-                "type": "LineString",
-                "coordinates": bend_points(line, b).iter().map(coord).collect::<Vec<_>>(),
-            },
-        }));
+        w.write_all(b",")?;
+        serde_json::to_writer(
+            &mut *w,
+            &json!({
+                "type": "Feature",
+                "properties": bend_properties(b),
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": bend_coords(line, b)?,
+                },
+            }),
+        )?;
     }
-    let mut s = serde_json::to_string(&json!({
-        "type": "FeatureCollection",
-        "features": features,
-    }))?;
-    s.push('\n');
-    Ok(s)
+    w.write_all(b"],\"type\":\"FeatureCollection\"}\n")?;
+    Ok(())
 }
 
 fn xml_escape(s: &str) -> String {
@@ -359,24 +524,20 @@ fn xml_escape(s: &str) -> String {
         .replace('\'', "&apos;")
 }
 
-fn kml_coords(points: impl Iterator<Item = [f64; 3]>) -> String {
-    points
-        .map(|c| format!("{:.9},{:.9},{:.3}", c[0], c[1], c[2]))
-        .collect::<Vec<_>>()
-        .join(" ")
+fn kml_coord(c: [f64; 3]) -> String {
+    format!("{:.9},{:.9},{:.3}", c[0], c[1], c[2])
 }
 
-fn kml_text(
+fn write_kml(
+    w: &mut impl Write,
     name: &str,
-    line: &[CentrelinePoint],
-    keep: &[usize],
+    line: &Spill<LINE_W>,
     markers: &[Marker],
     bend_list: &[Bend],
-) -> String {
-    let mut s = String::new();
-    s.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
-    s.push_str("<kml xmlns=\"http://www.opengis.net/kml/2.2\">\n<Document>\n");
-    let _ = writeln!(s, "<name>{}</name>", xml_escape(name));
+) -> Result<()> {
+    w.write_all(b"<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n")?;
+    w.write_all(b"<kml xmlns=\"http://www.opengis.net/kml/2.2\">\n<Document>\n")?;
+    writeln!(w, "<name>{}</name>", xml_escape(name))?;
     for (id, colour) in [
         ("line", "ff0000ff"),
         ("used", "ff00c000"),
@@ -385,15 +546,23 @@ fn kml_text(
         ("other", "ff00ffff"),
         ("bend", "ffff00ff"),
     ] {
-        let _ = writeln!(
-            s,
+        writeln!(
+            w,
             "<Style id=\"{id}\"><LineStyle><color>{colour}</color><width>3</width></LineStyle><IconStyle><color>{colour}</color></IconStyle></Style>"
-        );
+        )?;
     }
-    s.push_str("<Folder><name>Centreline</name>\n<Placemark><name>centreline</name><styleUrl>#line</styleUrl><LineString><altitudeMode>absolute</altitudeMode><coordinates>");
-    s.push_str(&kml_coords(keep.iter().map(|&i| coord(&line[i]))));
-    s.push_str("</coordinates></LineString></Placemark>\n</Folder>\n");
-    s.push_str("<Folder><name>Markers</name>\n");
+    w.write_all(b"<Folder><name>Centreline</name>\n<Placemark><name>centreline</name><styleUrl>#line</styleUrl><LineString><altitudeMode>absolute</altitudeMode><coordinates>")?;
+    let mut first = true;
+    decimated(line, LINE_TOLERANCE_M, |c| {
+        if !first {
+            w.write_all(b" ")?;
+        }
+        first = false;
+        w.write_all(kml_coord(c).as_bytes())?;
+        Ok(())
+    })?;
+    w.write_all(b"</coordinates></LineString></Placemark>\n</Folder>\n")?;
+    w.write_all(b"<Folder><name>Markers</name>\n")?;
     for m in markers {
         let Some(pos) = m.position else { continue };
         let style = match m.verdict.as_str() {
@@ -418,20 +587,21 @@ fn kml_text(
         } else {
             ("clampToGround", 0.0)
         };
-        let _ = writeln!(
-            s,
+        writeln!(
+            w,
             "<Placemark><name>{}</name><description>{}</description><styleUrl>#{style}</styleUrl><Point><altitudeMode>{alt_mode}</altitudeMode><coordinates>{:.9},{:.9},{:.3}</coordinates></Point></Placemark>",
             xml_escape(&m.id),
             xml_escape(&desc),
             pos[0],
             pos[1],
             h
-        );
+        )?;
     }
-    s.push_str("</Folder>\n<Folder><name>Bends</name>\n");
+    w.write_all(b"</Folder>\n<Folder><name>Bends</name>\n")?;
     for b in bend_list {
-        let _ = writeln!(
-            s,
+        let coords: Vec<String> = bend_coords(line, b)?.into_iter().map(kml_coord).collect();
+        writeln!(
+            w,
             "<Placemark><name>{} {} {:.1} deg</name><description>{}</description><styleUrl>#bend</styleUrl><LineString><altitudeMode>absolute</altitudeMode><coordinates>{}</coordinates></LineString></Placemark>",
             b.kind.as_str(),
             b.direction.as_str(),
@@ -447,39 +617,90 @@ fn kml_text(
                 b.radius_d,
                 b.max_strain
             )),
-            kml_coords(bend_points(line, b).iter().map(coord))
-        );
+            coords.join(" ")
+        )?;
     }
-    s.push_str("</Folder>\n</Document>\n</kml>\n");
-    s
+    w.write_all(b"</Folder>\n</Document>\n</kml>\n")?;
+    Ok(())
+}
+
+/// A file written through a temporary file in the same directory and
+/// renamed into place by [`AtomicFile::commit`]; the temporary file is
+/// removed if it is dropped before (an error, an interrupt).
+pub(crate) struct AtomicFile {
+    output: PathBuf,
+    tmp: PathBuf,
+    w: Option<BufWriter<File>>,
+}
+
+impl AtomicFile {
+    pub(crate) fn create(output: &Path) -> Result<Self> {
+        let name = output
+            .file_name()
+            .with_context(|| format!("{}: not a file path", output.display()))?;
+        let tmp = output.with_file_name(format!(
+            ".{}.tmp-{}",
+            name.to_string_lossy(),
+            std::process::id()
+        ));
+        let f = File::create(&tmp)
+            .with_context(|| format!("{}: cannot create {}", output.display(), tmp.display()))?;
+        Ok(Self {
+            output: output.to_path_buf(),
+            tmp,
+            w: Some(BufWriter::with_capacity(1 << 16, f)),
+        })
+    }
+
+    /// Runs `f` on the writer; an error is reported against the temporary file.
+    pub(crate) fn write_with<T>(
+        &mut self,
+        f: impl FnOnce(&mut BufWriter<File>) -> Result<T>,
+    ) -> Result<T> {
+        let w = self.w.as_mut().context("output already committed")?;
+        f(w).with_context(|| format!("{}: cannot write", self.tmp.display()))
+    }
+
+    /// Flushes, syncs and renames the file into place.
+    pub(crate) fn commit(mut self) -> Result<()> {
+        let w = self.w.take().context("output already committed")?;
+        let f = w
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .with_context(|| format!("{}: cannot write", self.tmp.display()))?;
+        f.sync_all()
+            .with_context(|| format!("{}: cannot write", self.tmp.display()))?;
+        drop(f);
+        std::fs::rename(&self.tmp, &self.output)
+            .with_context(|| format!("{}: cannot rename into place", self.output.display()))?;
+        self.tmp = PathBuf::new();
+        Ok(())
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if !self.tmp.as_os_str().is_empty() {
+            self.w = None;
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 /// Writes `text` to `output` through a temporary file in the same directory.
 pub(crate) fn write_atomic(output: &Path, text: &str) -> Result<()> {
-    let name = output
-        .file_name()
-        .with_context(|| format!("{}: not a file path", output.display()))?;
-    let tmp = output.with_file_name(format!(
-        ".{}.tmp-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let res = (|| -> Result<()> {
-        let mut f = std::fs::File::create(&tmp)
-            .with_context(|| format!("{}: cannot create {}", output.display(), tmp.display()))?;
-        f.write_all(text.as_bytes())
-            .and_then(|_| f.sync_all())
-            .with_context(|| format!("{}: cannot write", tmp.display()))?;
-        std::fs::rename(&tmp, output)
-            .with_context(|| format!("{}: cannot rename into place", output.display()))
-    })();
-    if res.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    res
+    let mut f = AtomicFile::create(output)?;
+    f.write_with(|w| Ok(w.write_all(text.as_bytes())?))?;
+    f.commit()
 }
 
 /// Reads `/nav/smoothed` of `input` (and the markers), writes `output`.
+/// Streams, in one pass over `/nav/smoothed`: the centreline (written as it
+/// comes for `csv`; for `geojson` and `kml` spilled beside the output, with
+/// the epochs for the markers' positions), the bend regions and the bend
+/// analysis grid (spilled; its second pass fits the bends). Memory does not
+/// grow with the run. One read of the MCAP only: a second one would let the
+/// allocator (glibc's adaptive mmap threshold) keep its chunk buffers resident.
 pub fn export(input: &Path, output: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
     if !(opts.step_m.is_finite() && opts.step_m > 0.0) {
         bail!(
@@ -514,47 +735,177 @@ pub fn export(input: &Path, output: &Path, opts: &ExportOptions) -> Result<Expor
         Some(d) => d,
         None => crate::pipeline::curvature::run_outer_diameter_m(input)?,
     };
-    let mut samples = Vec::new();
-    for m in IndexedMessages::open(input, &["/nav/smoothed"], None, Order::Forward)? {
-        let s: NavState = m?.decode()?;
-        samples.push(NavSample::from(&s));
-    }
-    if samples.is_empty() {
-        bail!("{}: topic /nav/smoothed has no messages", input.display());
-    }
     let cfg = BendConfig {
         outer_diameter_m: d_m,
         ..Default::default()
     };
-    let line = centreline(&samples, opts.step_m, &cfg);
-    let bend_list = bends(&samples, &cfg);
-    let markers = match opts.format {
-        Format::Geojson | Format::Kml => read_markers(input, &samples, &has)?,
-        _ => vec![],
+    let gis = matches!(opts.format, Format::Geojson | Format::Kml);
+    let fit_bends = opts.format != Format::Csv;
+    let dir = output.parent().unwrap_or(Path::new(""));
+    // The output and the spills are created with the first epoch, so a run
+    // without any fails before one exists.
+    struct Files {
+        out: AtomicFile,
+        line: Option<LineSpill>,
+        epochs: Option<SpillWriter<EPOCH_W>>,
+        grid: Option<SpillWriter<{ FitPoint::WIDTH }>>,
+    }
+    let mut files: Option<Files> = None;
+    let mut stream = CentrelineStream::new(opts.step_m, &cfg);
+    let mut scan = BendScan::new(&cfg);
+    let mut grid_points: Vec<FitPoint> = Vec::new();
+    let (mut points, mut length_m) = (0usize, 0.0);
+    let mut take = |f: &mut Files, pts: Vec<CentrelinePoint>, grid_points: &mut Vec<FitPoint>| {
+        for p in &pts {
+            if opts.format == Format::Csv {
+                f.out.write_with(|w| Ok(write_csv_point(w, p)?))?;
+            }
+            if let Some(l) = f.line.as_mut() {
+                l.push(p)?;
+            }
+            points += 1;
+            length_m = p.distance_m;
+        }
+        if let Some(g) = f.grid.as_mut() {
+            for p in grid_points.iter() {
+                g.push(&p.to_array())?;
+            }
+        }
+        grid_points.clear();
+        anyhow::Ok(())
     };
-    let keep = || decimate(&line, LINE_TOLERANCE_M);
-    let text = match opts.format {
-        Format::Csv => csv_text(&line),
-        Format::Bends => bends_text(&bend_list),
-        Format::Geojson => geojson_text(&line, &keep(), &markers, &bend_list, d_m)?,
-        Format::Kml => kml_text(
-            &input
+    for m in IndexedMessages::open(input, &["/nav/smoothed"], None, Order::Forward)? {
+        let s = NavSample::from(&m?.decode::<NavState>()?);
+        let f = match &mut files {
+            Some(f) => f,
+            None => {
+                let mut out = AtomicFile::create(output)?;
+                if opts.format == Format::Csv {
+                    out.write_with(|w| Ok(writeln!(w, "{CSV_HEADER}")?))?;
+                }
+                files.insert(Files {
+                    out,
+                    line: gis.then(|| LineSpill::create(dir)).transpose()?,
+                    epochs: gis
+                        .then(|| SpillWriter::create(dir, "export-epochs"))
+                        .transpose()?,
+                    grid: fit_bends
+                        .then(|| SpillWriter::create(dir, "export-grid"))
+                        .transpose()?,
+                })
+            }
+        };
+        if let Some(e) = f.epochs.as_mut() {
+            e.push(&epoch_record(&s))?;
+        }
+        scan.push(&s, &mut grid_points);
+        take(f, stream.push(&s), &mut grid_points)?;
+    }
+    let Some(mut f) = files else {
+        bail!("{}: topic /nav/smoothed has no messages", input.display());
+    };
+    let regions = scan.finish(&mut grid_points);
+    take(&mut f, stream.finish(), &mut grid_points)?;
+    let n_bends = regions.count();
+    // The bends' fits, over the spilled analysis grid.
+    let mut bend_list = vec![];
+    if let Some(g) = f.grid.take() {
+        let g = g.finish()?;
+        if n_bends > 0 {
+            let mut fit = regions.fitter();
+            let mut r = g.reader(false)?;
+            while !fit.done()
+                && let Some(rec) = r.next_record()?
+            {
+                fit.push(&FitPoint::from_array(&rec));
+            }
+            bend_list = fit.finish();
+        }
+    }
+    let markers = match f.epochs.take() {
+        Some(e) => {
+            let e = e.finish()?;
+            let mut r = e.reader(false)?;
+            let n = e.len();
+            read_markers(input, &mut |t| position_at(&mut r, n, t), &has)?
+        }
+        None => vec![],
+    };
+    let line = f.line.take().map(|s| s.w.finish()).transpose()?;
+    let mut out = f.out;
+    match (opts.format, &line) {
+        (Format::Csv, _) => {}
+        (Format::Bends, _) => {
+            out.write_with(|w| Ok(w.write_all(bends_text(&bend_list).as_bytes())?))?
+        }
+        (Format::Geojson, Some(line)) => {
+            out.write_with(|w| write_geojson(w, line, &markers, &bend_list, d_m))?
+        }
+        (Format::Kml, Some(line)) => {
+            let name = input
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default(),
-            &line,
-            &keep(),
-            &markers,
-            &bend_list,
-        ),
-    };
-    write_atomic(output, &text)?;
+                .unwrap_or_default();
+            out.write_with(|w| write_kml(w, &name, line, &markers, &bend_list))?
+        }
+        (_, None) => bail!("{}: no centreline point", input.display()),
+    }
+    out.commit()?;
     Ok(ExportSummary {
         output: output.to_path_buf(),
-        points: line.len(),
-        bends: bend_list.len(),
+        points,
+        bends: n_bends,
         markers: markers.len(),
         outer_diameter_m: d_m,
-        length_m: line.last().map_or(0.0, |p| p.distance_m),
+        length_m,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::centreline::decimate;
+
+    /// The depth-first decimation over the spill keeps the same points as
+    /// the in-memory Douglas-Peucker, in order, on a wiggly 3-D line (and on
+    /// the degenerate one- and two-point lines).
+    #[test]
+    fn spilled_decimation_keeps_what_decimate_keeps() {
+        let dir = tempfile::tempdir().unwrap();
+        for n in [1usize, 2, 3, 20_000] {
+            let line: Vec<CentrelinePoint> = (0..n)
+                .map(|k| {
+                    let s = k as f64 * 0.5;
+                    CentrelinePoint {
+                        distance_m: s,
+                        latitude_deg: 52.0 + s * 8e-6 + 2e-5 * (s / 90.0).sin(),
+                        longitude_deg: 48.0 + s * 3e-6 + 1e-5 * (s / 37.0).cos(),
+                        height_m: 100.0 + 3.0 * (s / 250.0).sin() + 0.05 * (s / 3.0).sin(),
+                        ..Default::default()
+                    }
+                })
+                .collect();
+            let want: Vec<[f64; 3]> = decimate(&line, LINE_TOLERANCE_M)
+                .into_iter()
+                .map(|i| coord(&line[i]))
+                .collect();
+            let mut sp = LineSpill::create(dir.path()).unwrap();
+            for p in &line {
+                sp.push(p).unwrap();
+            }
+            let spill = sp.w.finish().unwrap();
+            let mut got = Vec::new();
+            decimated(&spill, LINE_TOLERANCE_M, |c| {
+                got.push(c);
+                Ok(())
+            })
+            .unwrap();
+            assert_eq!(got, want, "{n} points");
+            assert!(
+                n < 100 || (got.len() > 50 && got.len() < n / 4),
+                "{}",
+                got.len()
+            );
+        }
+    }
 }

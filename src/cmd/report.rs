@@ -211,7 +211,7 @@ pub fn report(input: &Path, output: &Path, force: bool) -> Result<ReportSummary>
     d.bends = bend_list.finish();
     let origin = origin.expect("set with the first epoch");
     let has_dyn = |t: &str| has(t);
-    d.markers = read_markers(input, &[], &has_dyn)?
+    d.markers = read_markers(input, &mut |_| Ok(None), &has_dyn)?
         .into_iter()
         .map(|m| MarkerRow {
             plan_en_m: m.position.map(|p| {

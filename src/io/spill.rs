@@ -148,6 +148,18 @@ impl<const W: usize> SpillReader<W> {
         Ok(())
     }
 
+    /// The record at `idx`, in any order (a block from `idx` on is loaded
+    /// when it is not buffered, so ascending reads are block-buffered).
+    pub fn get(&mut self, idx: u64) -> Result<[f64; W]> {
+        if idx >= self.count {
+            bail!("spill record {idx} of {}: out of range", self.count);
+        }
+        if !(idx >= self.buf_start && idx < self.buf_start + self.buf.len() as u64) {
+            self.load(idx, (BLOCK_RECORDS as u64).min(self.count - idx))?;
+        }
+        Ok(self.buf[(idx - self.buf_start) as usize])
+    }
+
     pub fn next_record(&mut self) -> Result<Option<[f64; W]>> {
         let idx = if self.reverse {
             if self.next == 0 {
@@ -205,6 +217,11 @@ mod tests {
             assert_eq!(r.next_record().unwrap().unwrap()[1], -(i as f64));
         }
         assert!(r.next_record().unwrap().is_none());
+        // Random access, across blocks and back.
+        for i in [n - 1, 0, BLOCK_RECORDS + 3, 1, n - 1] {
+            assert_eq!(r.get(i as u64).unwrap()[0], i as f64);
+        }
+        assert!(r.get(n as u64).is_err());
         drop(r);
         drop(s);
         assert_eq!(

@@ -338,16 +338,6 @@ impl Resampler {
     }
 }
 
-fn resample(samples: &[NavSample], step_m: f64) -> Vec<GridPoint> {
-    let mut r = Resampler::new(step_m);
-    let mut out = Vec::new();
-    for s in samples {
-        r.push(s, &mut out);
-    }
-    r.finish(&mut out);
-    out
-}
-
 /// Curvature (κ_h, κ_v) in 1/m of the step between two grid points; keeps
 /// the horizontal normal for near-vertical steps.
 struct Stepper {
@@ -393,11 +383,6 @@ impl Stepper {
     }
 }
 
-fn step_curvatures(grid: &[GridPoint]) -> Vec<(f64, f64)> {
-    let mut st = Stepper::new();
-    grid.windows(2).map(|w| st.step(&w[0], &w[1])).collect()
-}
-
 /// Mean of `x(j)` for j in [c − half, c + half] ∩ [0, n).
 fn window_mean(x: impl Fn(usize) -> (f64, f64), c: usize, half: usize, n: usize) -> (f64, f64) {
     let lo = c.saturating_sub(half);
@@ -410,13 +395,6 @@ fn window_mean(x: impl Fn(usize) -> (f64, f64), c: usize, half: usize, n: usize)
     }
     let m = (hi - lo) as f64;
     (h / m, v / m)
-}
-
-/// Centred moving average over `half` steps either side (fewer at the ends).
-fn moving_average(x: &[(f64, f64)], half: usize) -> Vec<(f64, f64)> {
-    (0..x.len())
-        .map(|c| window_mean(|j| x[j], c, half, x.len()))
-        .collect()
 }
 
 /// The centreline with window-averaged curvature and strain, point by point
@@ -590,119 +568,19 @@ fn fit_arc(s: &[f64], a: &[f64], s1: f64, s2: f64, step_m: f64) -> (f64, f64) {
     best
 }
 
-/// The bends of the run (see the module notes).
+/// The bends of the run (see the module notes): [`BendScan`] over
+/// `samples`, [`BendFit`] over its points.
 pub fn bends(samples: &[NavSample], cfg: &BendConfig) -> Vec<Bend> {
-    let step = cfg.analysis_step_m;
-    let grid = resample(samples, step);
-    if grid.len() < 3 {
-        return vec![];
+    let mut scan = BendScan::new(cfg);
+    let mut points = Vec::new();
+    for s in samples {
+        scan.push(s, &mut points);
     }
-    let steps = step_curvatures(&grid);
-    let half = ((0.5 * cfg.window_m / step).round() as usize).max(1);
-    let avg = moving_average(&steps, half);
-    let mag: Vec<f64> = avg.iter().map(|(h, v)| h.hypot(*v)).collect();
-    // Regions of steps [i0, i1) above the thresholds, with hysteresis; a
-    // region also ends where the averaged curvature vector reverses (an S of
-    // two back-to-back bends passes through zero between two samples).
-    let same_way = |a: usize, b: usize| avg[a].0 * avg[b].0 + avg[a].1 * avg[b].1 > 0.0;
-    let mut regions: Vec<(usize, usize)> = Vec::new();
-    let mut i = 0;
-    while i < mag.len() {
-        if mag[i] <= cfg.kappa_on_per_m {
-            i += 1;
-            continue;
-        }
-        let floor = regions.last().map_or(0, |r| r.1);
-        let mut i0 = i;
-        while i0 > floor && mag[i0 - 1] > cfg.kappa_off_per_m && same_way(i0 - 1, i0) {
-            i0 -= 1;
-        }
-        let mut i1 = i + 1;
-        while i1 < mag.len() && mag[i1] > cfg.kappa_off_per_m && same_way(i1 - 1, i1) {
-            i1 += 1;
-        }
-        regions.push((i0, i1));
-        i = i1;
+    let mut fit = scan.finish(&mut points).fitter();
+    for p in &points {
+        fit.push(p);
     }
-    // Accumulated horizontal and vertical turn at each grid point, rad.
-    let mut acc = vec![(0.0, 0.0); grid.len()];
-    for (j, (kh, kv)) in steps.iter().enumerate() {
-        let ds = grid[j + 1].p.distance_m - grid[j].p.distance_m;
-        acc[j + 1] = (acc[j].0 + kh * ds, acc[j].1 + kv * ds);
-    }
-    let d = cfg.outer_diameter_m;
-    let mut out = Vec::new();
-    for (r, &(i0, i1)) in regions.iter().enumerate() {
-        // Step j spans grid points j and j+1: the region spans points i0..=i1.
-        let (p0, p1) = (i0, i1.min(grid.len() - 1));
-        let angle_rad = {
-            let (t0, t1) = (grid[p0].t, grid[p1].t);
-            t0.cross(&t1).norm().atan2(t0.dot(&t1))
-        };
-        if angle_rad.to_degrees() < cfg.min_angle_deg {
-            continue;
-        }
-        let (ah, av) = (acc[p1].0 - acc[p0].0, acc[p1].1 - acc[p0].1);
-        // Fit window: the region plus margins, at most half-way to the neighbours.
-        let margin = (p1 - p0).max((5.0 / step) as usize);
-        let prev_end = if r > 0 { regions[r - 1].1 } else { 0 };
-        let next_start = regions.get(r + 1).map_or(grid.len() - 1, |x| x.0);
-        let f0 = p0
-            .saturating_sub(margin)
-            .max(prev_end + (p0.saturating_sub(prev_end)) / 2);
-        let f1 = (p1 + margin)
-            .min(next_start - next_start.saturating_sub(p1) / 2)
-            .min(grid.len() - 1);
-        let norm = ah.hypot(av).max(1e-12);
-        let (uh, uv) = (ah / norm, av / norm);
-        let s: Vec<f64> = (f0..=f1).map(|j| grid[j].p.distance_m).collect();
-        let a: Vec<f64> = (f0..=f1).map(|j| acc[j].0 * uh + acc[j].1 * uv).collect();
-        // Start from the half-maximum span of the averaged curvature.
-        let peak = mag[i0..i1].iter().cloned().fold(0.0, f64::max);
-        let above: Vec<usize> = (i0..i1).filter(|&j| mag[j] >= 0.5 * peak).collect();
-        let (j0, j1) = (above[0], above[above.len() - 1] + 1);
-        let (s1, s2) = fit_arc(
-            &s,
-            &a,
-            grid[j0].p.distance_m,
-            grid[j1.min(grid.len() - 1)].p.distance_m,
-            step,
-        );
-        let delta = ramp_fit(&s, &a, s1, s2).2;
-        let radius_m = (s2 - s1) / delta.abs().max(1e-12);
-        let direction = if av.abs() < COMBINED_SHARE * ah.abs() {
-            if ah > 0.0 {
-                BendDirection::Right
-            } else {
-                BendDirection::Left
-            }
-        } else if ah.abs() < COMBINED_SHARE * av.abs() {
-            if av > 0.0 {
-                BendDirection::Up
-            } else {
-                BendDirection::Down
-            }
-        } else {
-            BendDirection::Combined
-        };
-        let mid = &grid[(p0 + p1) / 2].p;
-        out.push(Bend {
-            start_m: s1,
-            end_m: s2,
-            angle_deg: angle_rad.to_degrees(),
-            angle_h_deg: ah.to_degrees(),
-            angle_v_deg: av.to_degrees(),
-            radius_m,
-            radius_d: radius_m / d,
-            direction,
-            kind: BendKind::from_radius(radius_m, d),
-            max_strain: peak * d / 2.0,
-            latitude_deg: mid.latitude_deg,
-            longitude_deg: mid.longitude_deg,
-            height_m: mid.height_m,
-        });
-    }
-    out
+    fit.finish()
 }
 
 /// Indices of the points kept by Douglas-Peucker decimation with tolerance
@@ -757,6 +635,9 @@ pub fn decimate(points: &[CentrelinePoint], tol_m: f64) -> Vec<usize> {
     }
     (0..n).filter(|&i| keep[i]).collect()
 }
+
+mod stream;
+pub use stream::{BendFit, BendRegions, BendScan, FitPoint};
 
 #[cfg(test)]
 mod tests;
