@@ -750,3 +750,52 @@ fn layout_reads_only_channels_of_the_processed_fixture() {
     assert!(n > 2_000, "{n} transforms");
     assert_eq!(read("/tf").count(), read("/nav/pose").count());
 }
+
+#[test]
+fn a_non_finite_chainage_is_an_error_not_a_hang() {
+    // One /nav/smoothed epoch with a NaN distance_m (a damaged or foreign
+    // file): export and report stop with exit 1, naming the topic and the
+    // epoch's time, and leave no output (the resampler would otherwise never
+    // pass that epoch's step).
+    use prost::Message as _;
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("bad.nav.mcap");
+    let mut n = 0;
+    let mut bad_t = 0;
+    common::rewrite(processed(), &bad, |mut m| {
+        if m.channel.topic == "/nav/smoothed" {
+            n += 1;
+            if n == 500 {
+                let mut s: pignav::msg::NavState = m.decode().unwrap();
+                s.distance_m = f64::NAN;
+                bad_t = s.timestamp_ns;
+                m.data = s.encode_to_vec();
+            }
+        }
+        vec![m]
+    });
+    assert!(bad_t > 0, "the fixture has 500 smoothed epochs");
+    for (cmd, fmt, name) in [
+        ("export", Some("csv"), "x.csv"),
+        ("export", Some("geojson"), "x.geojson"),
+        ("report", None, "x.html"),
+    ] {
+        let out = tmp.path().join(name);
+        let mut args = vec![cmd, bad.to_str().unwrap(), "-o", out.to_str().unwrap()];
+        if let Some(f) = fmt {
+            args.extend(["--format", f]);
+        }
+        let o = pignav(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{cmd}: {err}");
+        assert!(
+            err.contains("/nav/smoothed")
+                && err.contains(&bad_t.to_string())
+                && err.contains("bad.nav.mcap"),
+            "{cmd}: {err}"
+        );
+        assert!(!out.exists(), "{cmd} left {name}");
+    }
+    let left: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().collect();
+    assert_eq!(left.len(), 1, "only the input remains");
+}

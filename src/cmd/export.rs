@@ -775,7 +775,8 @@ pub fn export(input: &Path, output: &Path, opts: &ExportOptions) -> Result<Expor
         anyhow::Ok(())
     };
     for m in IndexedMessages::open(input, &["/nav/smoothed"], None, Order::Forward)? {
-        let s = NavSample::from(&m?.decode::<NavState>()?);
+        let s = NavSample::checked(&m?.decode::<NavState>()?)
+            .with_context(|| format!("{}", input.display()))?;
         let f = match &mut files {
             Some(f) => f,
             None => {

@@ -12,7 +12,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
 use crate::earth::{Geodetic, enu_from};
@@ -144,7 +144,8 @@ pub fn report(input: &Path, output: &Path, force: bool) -> Result<ReportSummary>
                     d.sigma_att_deg[1].push(dist, a.y);
                     d.sigma_att_deg[2].push(dist, a.z);
                 }
-                bend_list.push(&NavSample::from(&s));
+                bend_list
+                    .push(&NavSample::checked(&s).with_context(|| format!("{}", input.display()))?);
                 t_first.get_or_insert(s.timestamp_ns);
                 t_last = s.timestamp_ns;
                 d.epochs += 1;

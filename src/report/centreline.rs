@@ -65,6 +65,28 @@ impl From<&crate::msg::NavState> for NavSample {
     }
 }
 
+impl NavSample {
+    /// A `/nav/smoothed` epoch of a file read back (export, report): its
+    /// chainage and position must be finite (a NaN chainage would stall the
+    /// resampler at its step), else a clear error naming the time.
+    pub fn checked(s: &crate::msg::NavState) -> anyhow::Result<Self> {
+        let n = Self::from(s);
+        anyhow::ensure!(
+            [n.distance_m, n.latitude_deg, n.longitude_deg, n.height_m]
+                .iter()
+                .all(|x| x.is_finite()),
+            "/nav/smoothed at t={} ns: non-finite chainage or position (distance_m {}, \
+             latitude_deg {}, longitude_deg {}, height_m {})",
+            n.t_ns,
+            n.distance_m,
+            n.latitude_deg,
+            n.longitude_deg,
+            n.height_m
+        );
+        Ok(n)
+    }
+}
+
 /// A point of the resampled centreline. Curvatures in rad/m (1/m), strains
 /// dimensionless (m/m).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
