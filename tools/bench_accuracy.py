@@ -434,6 +434,8 @@ class SpacingSummary:
     v95: list[float] = dataclasses.field(default_factory=list)
     inside_h: list[float] = dataclasses.field(default_factory=list)
     inside_v: list[float] = dataclasses.field(default_factory=list)
+    # Points between used markers per seed (weights of the pooled share).
+    inside_n: list[float] = dataclasses.field(default_factory=list)
     used_markers: list[float] = dataclasses.field(default_factory=list)
     # H80 in the middle third of the marker intervals: forward / smoothed.
     mid_gain: list[float] = dataclasses.field(default_factory=list)
@@ -472,6 +474,7 @@ def summarize(spacing_m: float, results: list[CaseResult]) -> SpacingSummary:
         if e["within_80_bound"] is not None:
             s.inside_h.append(100 * e["within_80_bound"]["horizontal"])
             s.inside_v.append(100 * e["within_80_bound"]["vertical"])
+            s.inside_n.append(e["within_80_bound"]["points"])
         s.used_markers.append(e["used_markers"])
         s.all_h80.append(e["horizontal_m"]["p80"])
         s.all_h95.append(e["horizontal_m"]["p95"])
@@ -503,6 +506,12 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+def pooled(values: list[float], weights: list[float]) -> float:
+    """Weighted mean (NaN without weight)."""
+    w = sum(weights)
+    return sum(v * n for v, n in zip(values, weights)) / w if w > 0 else float("nan")
+
+
 def class_table(summaries: list[SpacingSummary]) -> str:
     """The main table: figures of the matching spacing class."""
     header = ["spacing m", "seeds", "H80 m", "H95 m", "V80 m", "V95 m", "H95/H80", "V95/V80",
@@ -517,7 +526,11 @@ def class_table(summaries: list[SpacingSummary]) -> str:
         spacing = f"{s.spacing_m:g} " + (f"(class ≤{s.class_bound:g})" if s.class_bound else "(no class)")
         h_ratio = [ratio(b, a) for a, b in zip(s.h80, s.h95)]
         v_ratio = [ratio(b, a) for a, b in zip(s.v80, s.v95)]
+        # The pooled share (all seeds' points) estimates the expectation, 80 % for
+        # honest sigmas; one seed's share hangs on a few marker intervals.
         inside = (f"{spread(s.inside_h, fmt_pct)} % / {spread(s.inside_v, fmt_pct)} %"
+                  f"; pooled {pooled(s.inside_h, s.inside_n):.1f} / "
+                  f"{pooled(s.inside_v, s.inside_n):.1f} %"
                   if s.inside_h else "n/a (no sigmas)")
         rows.append([
             spacing,

@@ -103,14 +103,27 @@ def fmt_spread(values: list[float], digits: int = 2) -> str:
             f"({min(values):.{digits}f}–{max(values):.{digits}f})")
 
 
+def fmt_pooled(values: list[float]) -> str:
+    """Mean over the runs ± its standard error. The expectation of a run's mean
+    square is 1 per axis for honest sigmas however correlated the epochs of one
+    run are, so the mean over runs is the chi-square check; a run's value has
+    few effective degrees of freedom (a handful of marker intervals), so its
+    median sits below 1 even for honest sigmas (χ²₁: 0.45) and is not the test."""
+    if len(values) < 2:
+        return f"{values[0]:.2f}"
+    se = statistics.stdev(values) / len(values) ** 0.5
+    return f"{statistics.mean(values):.2f} ± {se:.2f}"
+
+
 def report(argv: Sequence[str], args: argparse.Namespace, runs: list[dict[str, Any]]) -> str:
     rows = []
     for i, axis in enumerate("ENU"):
         ms = [r["mean_sq"][i] for r in runs]
         b3 = [100.0 * r["beyond3"][i] for r in runs]
-        rows.append([axis, fmt_spread(ms), fmt_spread(b3, 2) + " %", "1", "0.27 %"])
+        rows.append([axis, fmt_spread(ms), fmt_pooled(ms), fmt_spread(b3, 2) + " %", "1",
+                     "0.27 %"])
     nees = [sum(r["mean_sq"]) for r in runs]
-    rows.append(["E+N+U (chi-square, 3 dof)", fmt_spread(nees), "", "3", ""])
+    rows.append(["E+N+U (chi-square, 3 dof)", fmt_spread(nees), fmt_pooled(nees), "", "3", ""])
     inn_rows = []
     for t in TYPES:
         have = [r["innovations"][t] for r in runs if t in r["innovations"]]
@@ -135,9 +148,11 @@ def report(argv: Sequence[str], args: argparse.Namespace, runs: list[dict[str, A
         "",
         "Normalized forward/backward position separation (backward minus forward over the "
         "combined 1-sigma), per run the mean square and the share of epochs beyond 3 sigma; "
-        "cells: median (min–max) over the runs, against what honest Gaussian sigmas give.",
+        "cells: median (min–max) over the runs and the mean over the runs ± its standard "
+        "error, against what honest Gaussian sigmas give.",
         "",
-        markdown_table(["axis", "mean square", "beyond 3 sigma", "honest", "honest"], rows),
+        markdown_table(["axis", "mean square (median)", "mean square (mean ± s.e.)",
+                        "beyond 3 sigma", "honest", "honest"], rows),
         "",
         f"Share of the route beyond 3 sigma (quality summary): {fmt_spread(share, 2)} %; "
         f"runs with any stretch flagged: {sum(1 for r in runs if r['quality']['worst_stretches'])}"
