@@ -33,7 +33,7 @@ use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate, Innovation, Odomete
 use crate::filter::model::{SensorClass, backward_initial_variances, initial_variances};
 use crate::ins::{ImuIncrement, NavState};
 use crate::io::spill::{Spill, SpillReader, SpillWriter};
-use crate::io::{IndexedMessages, McapWriter, Order, Summary, ensure_distinct};
+use crate::io::{IndexedMessages, McapWriter, Order, Summary, WriterOptions, ensure_distinct};
 use crate::markers::{MarkerKind, Survey, SurveyMarker};
 use crate::msg;
 use crate::odometer::{Exclusion, WheelCombiner};
@@ -201,6 +201,12 @@ enum Input {
 const BATCH: usize = 1024;
 /// Default capacity (batches) of the stage graph's channels.
 const CHANNEL_CAPACITY: usize = 16;
+
+/// zstd level of the output (the copied input is most of it). Level 1 instead
+/// of the library's default 3: on a 20 km run 15 % less CPU for the whole of
+/// `process` (user 10.06 -> 8.5 s) for a 2 % larger file; lz4 saved 18 % for a
+/// 15 % larger file (BENCHMARKS.md, issue 7).
+const OUTPUT_ZSTD_LEVEL: u32 = 1;
 
 /// The check notes one stage leaves for another: (time ns, text).
 type SharedNotes = Arc<Mutex<Vec<(u64, String)>>>;
@@ -1355,7 +1361,13 @@ pub fn process(
     std::thread::scope(|scope| {
         let copier = scope.spawn(|| -> Result<McapWriter> {
             let t0 = Instant::now();
-            let mut w = McapWriter::create(&output)?;
+            let mut w = McapWriter::create_with(
+                &output,
+                WriterOptions {
+                    compression_level: OUTPUT_ZSTD_LEVEL,
+                    ..WriterOptions::default()
+                },
+            )?;
             crate::io::copy_recovering(input, &mut w, &cancel)?;
             timed("copy", "copy input records", t0);
             Ok(w)
