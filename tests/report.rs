@@ -144,7 +144,7 @@ fn report_lists_what_the_output_holds() {
         table_rows(&html, "table-events").len() as u64,
         count("/nav/events")
     );
-    // The bend list is export's (same detection), row for row.
+    // The bend list is export's (the same two-pass analysis), row for row.
     let tmp = tempfile::tempdir().unwrap();
     let csv = tmp.path().join("bends.csv");
     ok(&[
@@ -165,6 +165,10 @@ fn report_lists_what_the_output_holds() {
     let rows = table_rows(&html, "table-bends");
     assert_eq!(rows.len(), bends.len());
     assert!(!bends.is_empty(), "the simulated route has bends");
+    // Decimals of each column in the report and in export's CSV (-1: a
+    // word, compared exactly; the strain in both as mantissa digits).
+    let report_dec = [1, 1, 2, 2, 2, 1, 1, -1, -1, 2, 7, 7];
+    let csv_dec = [3, 3, 4, 4, 4, 3, 2, -1, -1, 6, 9, 9];
     for (row, b) in rows.iter().zip(&bends) {
         let cells: Vec<&str> = row
             .split("<td")
@@ -174,13 +178,26 @@ fn report_lists_what_the_output_holds() {
                 &c[..c.find("</td>").unwrap()]
             })
             .collect();
-        // start_m to the report's 0.1 m; the kind word exactly.
-        let start: f64 = b[0].parse().unwrap();
-        assert!(
-            (cells[0].parse::<f64>().unwrap() - start).abs() <= 0.05 + 1e-9,
-            "{row}"
-        );
-        assert_eq!(cells[8], b[8], "{row}");
+        assert_eq!(cells.len(), report_dec.len(), "{row}");
+        // Every column as export's, to the rounding of the two.
+        for (i, cell) in cells.iter().enumerate() {
+            if report_dec[i] < 0 {
+                assert_eq!(*cell, b[i], "column {i}: {row}");
+                continue;
+            }
+            let (h, c): (f64, f64) = (cell.parse().unwrap(), b[i].parse().unwrap());
+            let half = |d: i32| 0.5 * 10f64.powi(-d);
+            let tol = if i == 9 {
+                (half(report_dec[i]) + half(csv_dec[i])) * c.abs() * 1.0001
+            } else {
+                half(report_dec[i]) + half(csv_dec[i]) + 1e-9
+            };
+            assert!(
+                (h - c).abs() <= tol,
+                "column {i}: {cell} vs {}: {row}",
+                b[i]
+            );
+        }
     }
     // The alignment of the processing record is shown key by key.
     let meta = read_metadata(out, "pignav.processing").unwrap().unwrap();

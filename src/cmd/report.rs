@@ -3,10 +3,14 @@
 //! One forward pass over the nav topics of the output MCAP
 //! (`/nav/smoothed`, `/nav/separation`, `/nav/innovations`, `/nav/crossval`,
 //! `/nav/events`), decimated as it streams ([`crate::report::series`]: at most
-//! [`crate::report::series::MAX_BINS`] bins per series, the bend list by
-//! overlapping stretches), so memory does not grow with the length of the
-//! run; the survey points from `/nav/route` and `/nav/markers` (as `export`
-//! reads them), the `pignav.processing` record. Rendering is
+//! [`crate::report::series::MAX_BINS`] bins per series), so memory does not
+//! grow with the length of the run; the bend list by `export`'s two-pass
+//! streaming analysis ([`BendScan`] in this pass, its analysis grid spilled
+//! to a temporary file beside the output,
+//! [`crate::report::centreline::BendFit`] over the spill), so it is
+//! `export --format bends`' list, the same numbers; the survey points from
+//! `/nav/route` and `/nav/markers` (as `export` reads them), the
+//! `pignav.processing` record. Rendering is
 //! [`crate::report::html::render`]. The file is written through a temporary
 //! file and renamed; an existing output is replaced only with `force`.
 
@@ -16,11 +20,12 @@ use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
 use crate::earth::{Geodetic, enu_from};
+use crate::io::spill::SpillWriter;
 use crate::io::{IndexedMessages, Order, ensure_distinct, read_metadata, read_summary};
 use crate::msg::{InnovationWindow, MarkerResidual, NavState, Separation};
-use crate::report::centreline::{BendConfig, NavSample};
+use crate::report::centreline::{Bend, BendConfig, BendScan, FitPoint, NavSample};
 use crate::report::html::{EventRow, MAX_EVENTS, MarkerRow, ReportData, render};
-use crate::report::series::{ChunkedBends, Span, Track};
+use crate::report::series::{Span, Track};
 
 use super::export::{read_markers, verdict_of, write_atomic};
 
@@ -58,6 +63,76 @@ fn worst_stretches(quality: &Value) -> Vec<(f64, f64, f64)> {
             _ => None,
         })
         .collect()
+}
+
+/// The bend list as `export --format bends` computes it: pass 1
+/// ([`BendScan`]) over the epochs, the analysis grid spilled to a temporary
+/// file in `dir` (created with the first grid point; removed on drop), pass 2
+/// ([`crate::report::centreline::BendFit`]) over the spill. Holds the regions
+/// and one bend's fit window, not the run.
+struct SpilledBends<'a> {
+    dir: &'a Path,
+    scan: BendScan,
+    points: Vec<FitPoint>,
+    grid: Option<SpillWriter<{ FitPoint::WIDTH }>>,
+}
+
+/// Appends `points` to the grid spill (created in `dir` with the first).
+fn spill_points(
+    dir: &Path,
+    grid: &mut Option<SpillWriter<{ FitPoint::WIDTH }>>,
+    points: &mut Vec<FitPoint>,
+) -> Result<()> {
+    if points.is_empty() {
+        return Ok(());
+    }
+    let g = match grid {
+        Some(g) => g,
+        None => grid.insert(SpillWriter::create(dir, "report-grid")?),
+    };
+    for p in points.drain(..) {
+        g.push(&p.to_array())?;
+    }
+    Ok(())
+}
+
+impl<'a> SpilledBends<'a> {
+    fn new(cfg: &BendConfig, dir: &'a Path) -> Self {
+        Self {
+            dir,
+            scan: BendScan::new(cfg),
+            points: Vec::new(),
+            grid: None,
+        }
+    }
+
+    /// Feeds one epoch (time order).
+    fn push(&mut self, s: &NavSample) -> Result<()> {
+        self.scan.push(s, &mut self.points);
+        spill_points(self.dir, &mut self.grid, &mut self.points)
+    }
+
+    /// The bends of the run, in chainage order.
+    fn finish(mut self) -> Result<Vec<Bend>> {
+        let regions = self.scan.finish(&mut self.points);
+        spill_points(self.dir, &mut self.grid, &mut self.points)?;
+        let Some(g) = self.grid else {
+            return Ok(vec![]);
+        };
+        let g = g.finish()?;
+        if regions.count() == 0 {
+            return Ok(vec![]);
+        }
+        let mut fit = regions.fitter();
+        let mut r = g.reader(false)?;
+        while !fit.done()
+            && let Some(rec) = r.next_record()?
+        {
+            crate::interrupt::check()?;
+            fit.push(&FitPoint::from_array(&rec));
+        }
+        Ok(fit.finish())
+    }
 }
 
 fn v3(v: &Option<crate::msg::Vector3>) -> Option<[f64; 3]> {
@@ -106,10 +181,11 @@ pub fn report(input: &Path, output: &Path, force: bool) -> Result<ReportSummary>
     let start_ns = summary.message_start_time_ns;
     let mut origin: Option<Geodetic> = None;
     let mut track: Track<[f64; 2]> = Track::new();
-    let mut bend_list = ChunkedBends::new(BendConfig {
+    let bend_cfg = BendConfig {
         outer_diameter_m: d_m,
         ..Default::default()
-    });
+    };
+    let mut bend_list = SpilledBends::new(&bend_cfg, output.parent().unwrap_or(Path::new("")));
     let (mut t_first, mut t_last) = (None, 0u64);
     let topics = [
         "/nav/smoothed",
@@ -144,8 +220,9 @@ pub fn report(input: &Path, output: &Path, force: bool) -> Result<ReportSummary>
                     d.sigma_att_deg[1].push(dist, a.y);
                     d.sigma_att_deg[2].push(dist, a.z);
                 }
-                bend_list
-                    .push(&NavSample::checked(&s).with_context(|| format!("{}", input.display()))?);
+                bend_list.push(
+                    &NavSample::checked(&s).with_context(|| format!("{}", input.display()))?,
+                )?;
                 t_first.get_or_insert(s.timestamp_ns);
                 t_last = s.timestamp_ns;
                 d.epochs += 1;
@@ -204,12 +281,16 @@ pub fn report(input: &Path, output: &Path, force: bool) -> Result<ReportSummary>
             _ => {}
         }
     }
+    // The reader's chunk buffers are freed before the survey points' reads
+    // open their own readers, which then reuse that memory (alive beside
+    // them: 38.8 MB peak RSS at 100 km, against 26.7 MB).
+    drop(msgs);
     if d.epochs == 0 {
         bail!("{}: topic /nav/smoothed has no messages", input.display());
     }
     d.duration_s = t_last.saturating_sub(t_first.unwrap_or(0)) as f64 * 1e-9;
     d.plan_en_m = track.points().into_iter().map(|p| p.1).collect();
-    d.bends = bend_list.finish();
+    d.bends = bend_list.finish()?;
     let origin = origin.expect("set with the first epoch");
     let has_dyn = |t: &str| has(t);
     d.markers = read_markers(input, &mut |_| Ok(None), &has_dyn)?
@@ -255,5 +336,64 @@ mod tests {
             vec![(100.0, 250.5, 7.2), (1.0, 2.0, 3.5)]
         );
         assert!(worst_stretches(&Value::Null).is_empty());
+    }
+
+    /// The report's bends are `centreline::bends` (export's two passes)
+    /// exactly, on a simulated 6 km route with HDD and U-crossings; the grid
+    /// spill is removed afterwards.
+    #[test]
+    fn spilled_bends_equal_the_whole_run_analysis() {
+        use crate::report::centreline::bends;
+        use crate::sim::rng::{Rng, Stream};
+        use crate::sim::route::{self, RoutePlan};
+        let d_m = 1.42;
+        let mut rng = Rng::new(2, Stream::Route);
+        let r = route::plan(
+            &RoutePlan {
+                length_m: 6_000.0,
+                diameter_m: d_m,
+                launch_straight_m: 55.0,
+                hdd_depth_m: 20.0,
+            },
+            &mut rng,
+        );
+        let ds = 0.3;
+        let samples: Vec<NavSample> = (0..=(r.length_m / ds) as usize)
+            .map(|k| {
+                let s = k as f64 * ds;
+                NavSample {
+                    t_ns: k as u64 * 100_000_000,
+                    distance_m: s,
+                    latitude_deg: 52.0 + s * 1e-5,
+                    longitude_deg: 48.0,
+                    height_m: 100.0,
+                    heading_deg: r.heading.eval(s).0.to_degrees().rem_euclid(360.0),
+                    pitch_deg: r.pitch.eval(s).0.to_degrees(),
+                    roll_deg: 0.0,
+                    sigma_enu_m: [0.1; 3],
+                }
+            })
+            .collect();
+        let cfg = BendConfig {
+            outer_diameter_m: d_m,
+            ..Default::default()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let mut b = SpilledBends::new(&cfg, dir.path());
+        for s in &samples {
+            b.push(s).unwrap();
+        }
+        let got = b.finish().unwrap();
+        let want = bends(&samples, &cfg);
+        assert!(want.len() > 3, "{} bends", want.len());
+        assert_eq!(got, want);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+        // No epoch: no bend, no spill.
+        assert!(
+            SpilledBends::new(&cfg, dir.path())
+                .finish()
+                .unwrap()
+                .is_empty()
+        );
     }
 }

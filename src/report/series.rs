@@ -5,8 +5,6 @@
 //! result depends only on the input (deterministic) and peaks are kept (each
 //! bin keeps its minimum and maximum). Pure: no I/O.
 
-use crate::report::centreline::{Bend, BendConfig, NavSample, bends};
-
 /// Upper bound of bins per series (a plot is about 1000 px wide; a bin draws
 /// two points, its minimum and maximum).
 pub const MAX_BINS: usize = 1024;
@@ -235,95 +233,6 @@ impl Spans {
     }
 }
 
-/// The bend list of a run, computed by [`bends`] on overlapping stretches of
-/// chainage so that only a stretch is held at a time. A stretch covers
-/// [lo − margin, lo + chunk + margin); it keeps the bends that start in
-/// [lo, lo + chunk). Bend detection looks at most the averaging window (1 m)
-/// beyond a bend, and the analysis grid is at multiples of its step from
-/// chainage 0 in every stretch, so a bend shorter than the margin is found
-/// exactly as on the whole run.
-pub struct ChunkedBends {
-    cfg: BendConfig,
-    chunk_m: f64,
-    margin_m: f64,
-    /// Start of the chainage not yet decided.
-    lo_m: f64,
-    buf: Vec<NavSample>,
-    out: Vec<Bend>,
-}
-
-/// Stretch of chainage decided per call of [`bends`], m.
-pub const BEND_CHUNK_M: f64 = 10_000.0;
-/// Overlap either side, m: the longest bend guaranteed whole (a 30° turn at
-/// a 10 km radius is 5.2 km long; pipe bends are far shorter).
-pub const BEND_MARGIN_M: f64 = 6_000.0;
-
-impl ChunkedBends {
-    pub fn new(cfg: BendConfig) -> Self {
-        Self::with_chunk(cfg, BEND_CHUNK_M, BEND_MARGIN_M)
-    }
-
-    pub fn with_chunk(cfg: BendConfig, chunk_m: f64, margin_m: f64) -> Self {
-        Self {
-            cfg,
-            chunk_m,
-            margin_m,
-            lo_m: f64::NEG_INFINITY,
-            buf: Vec::new(),
-            out: Vec::new(),
-        }
-    }
-
-    /// Feeds one smoothed epoch (time order).
-    pub fn push(&mut self, s: &NavSample) {
-        // While the chainage stands still only the latest epoch counts (as in
-        // the resampler of `centreline`), so a stall does not grow the buffer.
-        if let Some(last) = self.buf.last_mut()
-            && s.distance_m <= last.distance_m
-        {
-            *last = NavSample {
-                distance_m: last.distance_m,
-                ..*s
-            };
-            return;
-        }
-        self.buf.push(*s);
-        let first_m = self.buf[0].distance_m;
-        if self.lo_m == f64::NEG_INFINITY {
-            self.lo_m = first_m;
-        }
-        let hi_m = self.lo_m + self.chunk_m;
-        if s.distance_m >= hi_m + self.margin_m {
-            let (lo, hi) = (self.lo_m, hi_m);
-            self.out.extend(
-                bends(&self.buf, &self.cfg)
-                    .into_iter()
-                    .filter(|b| b.start_m >= lo && b.start_m < hi),
-            );
-            self.lo_m = hi;
-            let keep_from = hi - self.margin_m;
-            // Keep one sample before the stretch so its first grid point is
-            // interpolated as on the whole run.
-            let i = self
-                .buf
-                .partition_point(|x| x.distance_m < keep_from)
-                .saturating_sub(1);
-            self.buf.drain(..i);
-        }
-    }
-
-    /// The bends of the whole run, in chainage order.
-    pub fn finish(mut self) -> Vec<Bend> {
-        let lo = self.lo_m;
-        self.out.extend(
-            bends(&self.buf, &self.cfg)
-                .into_iter()
-                .filter(|b| b.start_m >= lo),
-        );
-        self.out
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -386,67 +295,5 @@ mod tests {
             s.items().last().unwrap().end_m,
             3.0 * MAX_BINS as f64 * 1000.0
         );
-    }
-
-    /// The chunked bend list equals the whole-run list on a simulated 12 km
-    /// route with HDD and U-crossings (chunks of 2 km, 1 km margins).
-    #[test]
-    fn chunked_bends_equal_the_whole_run() {
-        use crate::sim::rng::{Rng, Stream};
-        use crate::sim::route::{self, RoutePlan};
-        let d_m = 1.42;
-        let mut rng = Rng::new(2, Stream::Route);
-        let r = route::plan(
-            &RoutePlan {
-                length_m: 12_000.0,
-                diameter_m: d_m,
-                launch_straight_m: 55.0,
-                hdd_depth_m: 20.0,
-            },
-            &mut rng,
-        );
-        let ds = 0.3;
-        let samples: Vec<NavSample> = (0..=(r.length_m / ds) as usize)
-            .map(|k| {
-                let s = k as f64 * ds;
-                NavSample {
-                    t_ns: k as u64 * 100_000_000,
-                    distance_m: s,
-                    latitude_deg: 52.0 + s * 1e-5,
-                    longitude_deg: 48.0,
-                    height_m: 100.0,
-                    heading_deg: r.heading.eval(s).0.to_degrees().rem_euclid(360.0),
-                    pitch_deg: r.pitch.eval(s).0.to_degrees(),
-                    roll_deg: 0.0,
-                    sigma_enu_m: [0.1; 3],
-                }
-            })
-            .collect();
-        let cfg = BendConfig {
-            outer_diameter_m: d_m,
-            ..Default::default()
-        };
-        let whole = bends(&samples, &cfg);
-        let mut c = ChunkedBends::with_chunk(cfg, 2_000.0, 1_000.0);
-        for s in &samples {
-            c.push(s);
-        }
-        let chunked = c.finish();
-        assert!(whole.len() > 5, "{} bends", whole.len());
-        assert_eq!(whole.len(), chunked.len());
-        for (a, b) in whole.iter().zip(&chunked) {
-            // Same grid points and windows; only the accumulated-angle offset
-            // of the arc fit differs (rounding of sums over another range):
-            // 1 mm in chainage, 1e-6 deg in angle, 1e-6 relative in radius.
-            assert!((a.start_m - b.start_m).abs() < 1e-3, "{a:?} {b:?}");
-            assert!((a.end_m - b.end_m).abs() < 1e-3, "{a:?} {b:?}");
-            assert!((a.angle_deg - b.angle_deg).abs() < 1e-6, "{a:?} {b:?}");
-            assert!(
-                (a.radius_m - b.radius_m).abs() < 1e-6 * a.radius_m,
-                "{a:?} {b:?}"
-            );
-            assert_eq!(a.kind, b.kind);
-            assert_eq!(a.direction, b.direction);
-        }
     }
 }
