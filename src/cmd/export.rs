@@ -27,6 +27,7 @@ use crate::io::{IndexedMessages, Order, ensure_distinct, read_summary};
 use crate::msg::{MarkerResidual, NavState};
 use crate::report::centreline::{
     Bend, BendConfig, BendScan, CentrelinePoint, CentrelineStream, FitPoint, NavSample,
+    farthest_from_chord,
 };
 
 /// Output format.
@@ -362,23 +363,7 @@ fn decimated(
                     continue;
                 }
                 crate::interrupt::check()?;
-                let xb = rec_xyz(&r.get(b)?);
-                let xa = rec_xyz(&r.get(a)?);
-                let chord = xb - xa;
-                let len = chord.norm();
-                let (mut worst, mut at) = (0.0, a);
-                for i in a + 1..b {
-                    let v = rec_xyz(&r.get(i)?) - xa;
-                    let d = if len > 0.0 {
-                        v.cross(&chord).norm() / len
-                    } else {
-                        v.norm()
-                    };
-                    if d > worst {
-                        worst = d;
-                        at = i;
-                    }
-                }
+                let (worst, at) = farthest_from_chord(a, b, |i| anyhow::Ok(rec_xyz(&r.get(i)?)))?;
                 if worst > tol_m {
                     stack.push(Job::Chord(at, b));
                     stack.push(Job::Emit(at));

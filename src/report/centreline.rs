@@ -174,6 +174,18 @@ pub enum BendDirection {
 pub const COMBINED_SHARE: f64 = 0.2;
 
 impl BendDirection {
+    /// From the bend's horizontal and vertical turn `ah`, `av` (rad, signed:
+    /// right and up positive); see [`COMBINED_SHARE`].
+    pub fn of_turn(ah: f64, av: f64) -> Self {
+        if av.abs() < COMBINED_SHARE * ah.abs() {
+            if ah > 0.0 { Self::Right } else { Self::Left }
+        } else if ah.abs() < COMBINED_SHARE * av.abs() {
+            if av > 0.0 { Self::Up } else { Self::Down }
+        } else {
+            Self::Combined
+        }
+    }
+
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Left => "left",
@@ -605,6 +617,33 @@ pub fn bends(samples: &[NavSample], cfg: &BendConfig) -> Vec<Bend> {
     fit.finish()
 }
 
+/// The point strictly between `a` and `b` farthest from their chord (the
+/// Douglas-Peucker step) and its distance, with `xyz(i)` the position of point i
+/// (m); `(0, a)` when there is none. Shared by [`decimate`] and export's spilled line.
+pub fn farthest_from_chord<E>(
+    a: u64,
+    b: u64,
+    mut xyz: impl FnMut(u64) -> Result<Vector3<f64>, E>,
+) -> Result<(f64, u64), E> {
+    let xa = xyz(a)?;
+    let chord = xyz(b)? - xa;
+    let len = chord.norm();
+    let (mut worst, mut at) = (0.0, a);
+    for i in a + 1..b {
+        let v = xyz(i)? - xa;
+        let d = if len > 0.0 {
+            v.cross(&chord).norm() / len
+        } else {
+            v.norm()
+        };
+        if d > worst {
+            worst = d;
+            at = i;
+        }
+    }
+    Ok((worst, at))
+}
+
 /// Indices of the points kept by Douglas-Peucker decimation with tolerance
 /// `tol_m` (3-D distance to the chord, local flat-Earth metres; ample for the
 /// chord lengths involved). The first and last points are always kept.
@@ -634,21 +673,10 @@ pub fn decimate(points: &[CentrelinePoint], tol_m: f64) -> Vec<usize> {
         if b <= a + 1 {
             continue;
         }
-        let chord = xyz[b] - xyz[a];
-        let len = chord.norm();
-        let (mut worst, mut at) = (0.0, a);
-        for (i, p) in xyz.iter().enumerate().take(b).skip(a + 1) {
-            let v = p - xyz[a];
-            let d = if len > 0.0 {
-                v.cross(&chord).norm() / len
-            } else {
-                v.norm()
-            };
-            if d > worst {
-                worst = d;
-                at = i;
-            }
-        }
+        let Ok((worst, at)) = farthest_from_chord(a as u64, b as u64, |i| {
+            Ok::<_, std::convert::Infallible>(xyz[i as usize])
+        });
+        let at = at as usize;
         if worst > tol_m {
             keep[at] = true;
             stack.push((a, at));

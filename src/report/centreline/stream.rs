@@ -15,8 +15,8 @@ use std::collections::VecDeque;
 use nalgebra::Vector3;
 
 use super::{
-    Bend, BendConfig, BendDirection, BendKind, COMBINED_SHARE, GridPoint, NavSample, Resampler,
-    Stepper, fit_arc, ramp_fit, window_mean,
+    Bend, BendConfig, BendDirection, BendKind, GridPoint, NavSample, Resampler, Stepper, fit_arc,
+    ramp_fit, window_mean,
 };
 
 /// One point of the analysis grid.
@@ -423,21 +423,7 @@ fn fit(cfg: &BendConfig, n_grid: usize, w: &Window) -> Bend {
     let (s1, s2) = fit_arc(&w.s, &a, w.s[j0 - f0], w.s[j1.min(n_grid - 1) - f0], step);
     let delta = ramp_fit(&w.s, &a, s1, s2).2;
     let radius_m = (s2 - s1) / delta.abs().max(1e-12);
-    let direction = if av.abs() < COMBINED_SHARE * ah.abs() {
-        if ah > 0.0 {
-            BendDirection::Right
-        } else {
-            BendDirection::Left
-        }
-    } else if ah.abs() < COMBINED_SHARE * av.abs() {
-        if av > 0.0 {
-            BendDirection::Up
-        } else {
-            BendDirection::Down
-        }
-    } else {
-        BendDirection::Combined
-    };
+    let direction = BendDirection::of_turn(ah, av);
     let d = cfg.outer_diameter_m;
     Bend {
         start_m: s1,

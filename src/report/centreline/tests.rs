@@ -481,21 +481,7 @@ fn bends_whole_grid(samples: &[NavSample], cfg: &BendConfig) -> Vec<Bend> {
         );
         let delta = ramp_fit(&s, &a, s1, s2).2;
         let radius_m = (s2 - s1) / delta.abs().max(1e-12);
-        let direction = if av.abs() < COMBINED_SHARE * ah.abs() {
-            if ah > 0.0 {
-                BendDirection::Right
-            } else {
-                BendDirection::Left
-            }
-        } else if ah.abs() < COMBINED_SHARE * av.abs() {
-            if av > 0.0 {
-                BendDirection::Up
-            } else {
-                BendDirection::Down
-            }
-        } else {
-            BendDirection::Combined
-        };
+        let direction = BendDirection::of_turn(ah, av);
         let mid = &grid[(p0 + p1) / 2].p;
         out.push(Bend {
             start_m: s1,
