@@ -203,9 +203,10 @@ const BATCH: usize = 1024;
 const CHANNEL_CAPACITY: usize = 16;
 
 /// zstd level of the output (the copied input is most of it). Level 1 instead
-/// of the library's default 3: on a 20 km run 15 % less CPU for the whole of
-/// `process` (user 10.06 -> 8.5 s) for a 2 % larger file; lz4 saved 18 % for a
-/// 15 % larger file (BENCHMARKS.md, issue 7).
+/// of the library's default 3: 5-15 % less CPU for the whole of `process`
+/// (20 km: user 10.06 -> 8.5 s; 114 km: 45-46 -> 43-44 s, wall unchanged, the
+/// copy runs beside the critical path) for a 2.5 % larger file; lz4 saved 18 %
+/// for a 15 % larger file (BENCHMARKS.md, issue 7).
 const OUTPUT_ZSTD_LEVEL: u32 = 1;
 
 /// The check notes one stage leaves for another: (time ns, text).
