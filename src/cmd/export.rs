@@ -26,8 +26,8 @@ use crate::io::spill::{Spill, SpillReader, SpillWriter};
 use crate::io::{IndexedMessages, Order, ensure_distinct, read_summary};
 use crate::msg::{MarkerResidual, NavState};
 use crate::report::centreline::{
-    Bend, BendConfig, BendScan, CentrelinePoint, CentrelineStream, FitPoint, NavSample,
-    farthest_from_chord,
+    Bend, BendConfig, BendScan, CentrelinePoint, CentrelineStream, DecimationFrame, FitPoint,
+    NavSample, farthest_from_chord,
 };
 
 /// Output format.
@@ -113,15 +113,7 @@ fn position_at(r: &mut SpillReader<EPOCH_W>, n: u64, t_ns: u64) -> Result<Option
     let t = |x: &[f64; EPOCH_W]| x[0].to_bits();
     let geo = |x: &[f64; EPOCH_W]| Geodetic::from_deg(x[1], x[2], x[3]);
     // The first epoch at or after t_ns.
-    let (mut lo, mut hi) = (0, n);
-    while lo < hi {
-        let mid = lo + (hi - lo) / 2;
-        if t(&r.get(mid)?) < t_ns {
-            lo = mid + 1;
-        } else {
-            hi = mid;
-        }
-    }
+    let lo = r.partition_point(|x| t(x) < t_ns)?;
     let a = if lo > 0 { Some(r.get(lo - 1)?) } else { None };
     let b = if lo < n { Some(r.get(lo)?) } else { None };
     Ok(match (a, b) {
@@ -291,36 +283,26 @@ const LINE_W: usize = 7;
 /// bend geometry need of each point, computed as they compute it.
 struct LineSpill {
     w: SpillWriter<LINE_W>,
-    /// First point: latitude, longitude deg, height m; metres per degree of longitude.
-    origin: Option<([f64; 3], f64)>,
+    /// Set at the first point.
+    frame: Option<DecimationFrame>,
 }
 
 impl LineSpill {
     fn create(dir: &Path) -> Result<Self> {
         Ok(Self {
             w: SpillWriter::create(dir, "export")?,
-            origin: None,
+            frame: None,
         })
     }
 
     fn push(&mut self, p: &CentrelinePoint) -> Result<()> {
-        let m_per_deg_lat = 111_320.0;
-        let (o, m_per_deg_lon) = *self.origin.get_or_insert_with(|| {
-            (
-                [p.latitude_deg, p.longitude_deg, p.height_m],
-                m_per_deg_lat * p.latitude_deg.to_radians().cos(),
-            )
-        });
+        let x = self
+            .frame
+            .get_or_insert_with(|| DecimationFrame::at(p))
+            .xyz(p);
         let c = coord(p);
-        self.w.push(&[
-            (p.longitude_deg - o[1]) * m_per_deg_lon,
-            (p.latitude_deg - o[0]) * m_per_deg_lat,
-            p.height_m - o[2],
-            c[0],
-            c[1],
-            c[2],
-            p.distance_m,
-        ])
+        self.w
+            .push(&[x.x, x.y, x.z, c[0], c[1], c[2], p.distance_m])
     }
 }
 
@@ -375,27 +357,12 @@ fn decimated(
     emit(rec_coord(&r.get(n - 1)?))
 }
 
-/// First index of the spilled line whose chainage fails `pred` (chainage
-/// increases along the line).
-fn partition_point(r: &mut SpillReader<LINE_W>, n: u64, pred: impl Fn(f64) -> bool) -> Result<u64> {
-    let (mut lo, mut hi) = (0, n);
-    while lo < hi {
-        let mid = lo + (hi - lo) / 2;
-        if pred(r.get(mid)?[6]) {
-            lo = mid + 1;
-        } else {
-            hi = mid;
-        }
-    }
-    Ok(lo)
-}
-
 /// The coordinates of the centreline points spanning a bend (at least two).
 fn bend_coords(line: &Spill<LINE_W>, b: &Bend) -> Result<Vec<[f64; 3]>> {
     let n = line.len();
     let mut r = line.reader(false)?;
-    let i0 = partition_point(&mut r, n, |d| d < b.start_m)?.saturating_sub(1);
-    let i1 = (partition_point(&mut r, n, |d| d <= b.end_m)? + 1).min(n);
+    let i0 = r.partition_point(|x| x[6] < b.start_m)?.saturating_sub(1);
+    let i1 = (r.partition_point(|x| x[6] <= b.end_m)? + 1).min(n);
     (i0.min(i1.saturating_sub(2))..i1)
         .map(|i| Ok(rec_coord(&r.get(i)?)))
         .collect()
@@ -679,6 +646,93 @@ pub(crate) fn write_atomic(output: &Path, text: &str) -> Result<()> {
     f.commit()
 }
 
+/// The bend list as `export --format bends` computes it: pass 1
+/// ([`BendScan`]) over the epochs, the analysis grid spilled to a temporary
+/// file in `dir` (created with the first grid point; removed on drop), pass 2
+/// ([`crate::report::centreline::BendFit`]) over the spill. Holds the regions
+/// and one bend's fit window, not the run. Without `fit` only the bends are
+/// counted (nothing spilled). Shared by `export` and `report`.
+pub(crate) struct SpilledBends<'a> {
+    dir: &'a Path,
+    fit: bool,
+    scan: BendScan,
+    points: Vec<FitPoint>,
+    grid: Option<SpillWriter<{ FitPoint::WIDTH }>>,
+}
+
+/// Moves the pending grid `points` to the spill (created in `dir` with the
+/// first); without `fit` they are dropped.
+fn spill_grid(
+    dir: &Path,
+    fit: bool,
+    grid: &mut Option<SpillWriter<{ FitPoint::WIDTH }>>,
+    points: &mut Vec<FitPoint>,
+) -> Result<()> {
+    if !fit {
+        points.clear();
+        return Ok(());
+    }
+    if points.is_empty() {
+        return Ok(());
+    }
+    let g = match grid {
+        Some(g) => g,
+        None => grid.insert(SpillWriter::create(dir, "bend-grid")?),
+    };
+    for p in points.drain(..) {
+        g.push(&p.to_array())?;
+    }
+    Ok(())
+}
+
+impl<'a> SpilledBends<'a> {
+    pub(crate) fn new(cfg: &BendConfig, dir: &'a Path, fit: bool) -> Self {
+        Self {
+            dir,
+            fit,
+            scan: BendScan::new(cfg),
+            points: Vec::new(),
+            grid: None,
+        }
+    }
+
+    /// Feeds one epoch (time order).
+    pub(crate) fn push(&mut self, s: &NavSample) -> Result<()> {
+        self.scan.push(s, &mut self.points);
+        spill_grid(self.dir, self.fit, &mut self.grid, &mut self.points)
+    }
+
+    /// The number of bends of the run and, with `fit`, the bends in chainage order.
+    pub(crate) fn finish(self) -> Result<(usize, Vec<Bend>)> {
+        let Self {
+            dir,
+            fit,
+            scan,
+            mut points,
+            mut grid,
+        } = self;
+        let regions = scan.finish(&mut points);
+        spill_grid(dir, fit, &mut grid, &mut points)?;
+        let count = regions.count();
+        let Some(g) = grid else {
+            return Ok((count, vec![]));
+        };
+        let g = g.finish()?;
+        if count == 0 {
+            return Ok((count, vec![]));
+        }
+        let mut fit = regions.fitter();
+        let mut r = g.reader(false)?;
+        while !fit.done()
+            && let Some(rec) = r.next_record()?
+        {
+            crate::interrupt::check()?;
+            fit.push(&FitPoint::from_array(&rec));
+        }
+        Ok((count, fit.finish()))
+    }
+}
+
 /// Reads `/nav/smoothed` of `input` (and the markers), writes `output`.
 /// Streams, in one pass over `/nav/smoothed`: the centreline (written as it
 /// comes for `csv`; for `geojson` and `kml` spilled beside the output, with
@@ -733,14 +787,12 @@ pub fn export(input: &Path, output: &Path, opts: &ExportOptions) -> Result<Expor
         out: AtomicFile,
         line: Option<LineSpill>,
         epochs: Option<SpillWriter<EPOCH_W>>,
-        grid: Option<SpillWriter<{ FitPoint::WIDTH }>>,
     }
     let mut files: Option<Files> = None;
     let mut stream = CentrelineStream::new(opts.step_m, &cfg);
-    let mut scan = BendScan::new(&cfg);
-    let mut grid_points: Vec<FitPoint> = Vec::new();
+    let mut bends = SpilledBends::new(&cfg, dir, fit_bends);
     let (mut points, mut length_m) = (0usize, 0.0);
-    let mut take = |f: &mut Files, pts: Vec<CentrelinePoint>, grid_points: &mut Vec<FitPoint>| {
+    let mut take = |f: &mut Files, pts: Vec<CentrelinePoint>| {
         for p in &pts {
             if opts.format == Format::Csv {
                 f.out.write_with(|w| Ok(write_csv_point(w, p)?))?;
@@ -751,12 +803,6 @@ pub fn export(input: &Path, output: &Path, opts: &ExportOptions) -> Result<Expor
             points += 1;
             length_m = p.distance_m;
         }
-        if let Some(g) = f.grid.as_mut() {
-            for p in grid_points.iter() {
-                g.push(&p.to_array())?;
-            }
-        }
-        grid_points.clear();
         anyhow::Ok(())
     };
     for m in IndexedMessages::open(input, &["/nav/smoothed"], None, Order::Forward)? {
@@ -775,39 +821,20 @@ pub fn export(input: &Path, output: &Path, opts: &ExportOptions) -> Result<Expor
                     epochs: gis
                         .then(|| SpillWriter::create(dir, "export-epochs"))
                         .transpose()?,
-                    grid: fit_bends
-                        .then(|| SpillWriter::create(dir, "export-grid"))
-                        .transpose()?,
                 })
             }
         };
         if let Some(e) = f.epochs.as_mut() {
             e.push(&epoch_record(&s))?;
         }
-        scan.push(&s, &mut grid_points);
-        take(f, stream.push(&s), &mut grid_points)?;
+        bends.push(&s)?;
+        take(f, stream.push(&s))?;
     }
     let Some(mut f) = files else {
         bail!("{}: topic /nav/smoothed has no messages", input.display());
     };
-    let regions = scan.finish(&mut grid_points);
-    take(&mut f, stream.finish(), &mut grid_points)?;
-    let n_bends = regions.count();
-    // The bends' fits, over the spilled analysis grid.
-    let mut bend_list = vec![];
-    if let Some(g) = f.grid.take() {
-        let g = g.finish()?;
-        if n_bends > 0 {
-            let mut fit = regions.fitter();
-            let mut r = g.reader(false)?;
-            while !fit.done()
-                && let Some(rec) = r.next_record()?
-            {
-                fit.push(&FitPoint::from_array(&rec));
-            }
-            bend_list = fit.finish();
-        }
-    }
+    take(&mut f, stream.finish())?;
+    let (n_bends, bend_list) = bends.finish()?;
     let markers = match f.epochs.take() {
         Some(e) => {
             let e = e.finish()?;

@@ -20,14 +20,13 @@ use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
 use crate::earth::{Geodetic, enu_from};
-use crate::io::spill::SpillWriter;
 use crate::io::{IndexedMessages, Order, ensure_distinct, read_metadata, read_summary};
 use crate::msg::{InnovationWindow, MarkerResidual, NavState, Separation};
-use crate::report::centreline::{Bend, BendConfig, BendScan, FitPoint, NavSample};
+use crate::report::centreline::{BendConfig, NavSample};
 use crate::report::html::{EventRow, MAX_EVENTS, MarkerRow, ReportData, render};
 use crate::report::series::{Span, Track};
 
-use super::export::{read_markers, verdict_of, write_atomic};
+use super::export::{SpilledBends, read_markers, verdict_of, write_atomic};
 
 #[derive(Clone, Debug)]
 pub struct ReportSummary {
@@ -63,76 +62,6 @@ fn worst_stretches(quality: &Value) -> Vec<(f64, f64, f64)> {
             _ => None,
         })
         .collect()
-}
-
-/// The bend list as `export --format bends` computes it: pass 1
-/// ([`BendScan`]) over the epochs, the analysis grid spilled to a temporary
-/// file in `dir` (created with the first grid point; removed on drop), pass 2
-/// ([`crate::report::centreline::BendFit`]) over the spill. Holds the regions
-/// and one bend's fit window, not the run.
-struct SpilledBends<'a> {
-    dir: &'a Path,
-    scan: BendScan,
-    points: Vec<FitPoint>,
-    grid: Option<SpillWriter<{ FitPoint::WIDTH }>>,
-}
-
-/// Appends `points` to the grid spill (created in `dir` with the first).
-fn spill_points(
-    dir: &Path,
-    grid: &mut Option<SpillWriter<{ FitPoint::WIDTH }>>,
-    points: &mut Vec<FitPoint>,
-) -> Result<()> {
-    if points.is_empty() {
-        return Ok(());
-    }
-    let g = match grid {
-        Some(g) => g,
-        None => grid.insert(SpillWriter::create(dir, "report-grid")?),
-    };
-    for p in points.drain(..) {
-        g.push(&p.to_array())?;
-    }
-    Ok(())
-}
-
-impl<'a> SpilledBends<'a> {
-    fn new(cfg: &BendConfig, dir: &'a Path) -> Self {
-        Self {
-            dir,
-            scan: BendScan::new(cfg),
-            points: Vec::new(),
-            grid: None,
-        }
-    }
-
-    /// Feeds one epoch (time order).
-    fn push(&mut self, s: &NavSample) -> Result<()> {
-        self.scan.push(s, &mut self.points);
-        spill_points(self.dir, &mut self.grid, &mut self.points)
-    }
-
-    /// The bends of the run, in chainage order.
-    fn finish(mut self) -> Result<Vec<Bend>> {
-        let regions = self.scan.finish(&mut self.points);
-        spill_points(self.dir, &mut self.grid, &mut self.points)?;
-        let Some(g) = self.grid else {
-            return Ok(vec![]);
-        };
-        let g = g.finish()?;
-        if regions.count() == 0 {
-            return Ok(vec![]);
-        }
-        let mut fit = regions.fitter();
-        let mut r = g.reader(false)?;
-        while !fit.done()
-            && let Some(rec) = r.next_record()?
-        {
-            crate::interrupt::check()?;
-            fit.push(&FitPoint::from_array(&rec));
-        }
-        Ok(fit.finish())
-    }
 }
 
 fn v3(v: &Option<crate::msg::Vector3>) -> Option<[f64; 3]> {
@@ -185,7 +114,8 @@ pub fn report(input: &Path, output: &Path, force: bool) -> Result<ReportSummary>
         outer_diameter_m: d_m,
         ..Default::default()
     };
-    let mut bend_list = SpilledBends::new(&bend_cfg, output.parent().unwrap_or(Path::new("")));
+    let mut bend_list =
+        SpilledBends::new(&bend_cfg, output.parent().unwrap_or(Path::new("")), true);
     let (mut t_first, mut t_last) = (None, 0u64);
     let topics = [
         "/nav/smoothed",
@@ -290,7 +220,7 @@ pub fn report(input: &Path, output: &Path, force: bool) -> Result<ReportSummary>
     }
     d.duration_s = t_last.saturating_sub(t_first.unwrap_or(0)) as f64 * 1e-9;
     d.plan_en_m = track.points().into_iter().map(|p| p.1).collect();
-    d.bends = bend_list.finish()?;
+    d.bends = bend_list.finish()?.1;
     let origin = origin.expect("set with the first epoch");
     let has_dyn = |t: &str| has(t);
     d.markers = read_markers(input, &mut |_| Ok(None), &has_dyn)?
@@ -379,20 +309,22 @@ mod tests {
             ..Default::default()
         };
         let dir = tempfile::tempdir().unwrap();
-        let mut b = SpilledBends::new(&cfg, dir.path());
+        let mut b = SpilledBends::new(&cfg, dir.path(), true);
         for s in &samples {
             b.push(s).unwrap();
         }
-        let got = b.finish().unwrap();
+        let (count, got) = b.finish().unwrap();
+        assert_eq!(count, got.len());
         let want = bends(&samples, &cfg);
         assert!(want.len() > 3, "{} bends", want.len());
         assert_eq!(got, want);
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
         // No epoch: no bend, no spill.
         assert!(
-            SpilledBends::new(&cfg, dir.path())
+            SpilledBends::new(&cfg, dir.path(), true)
                 .finish()
                 .unwrap()
+                .1
                 .is_empty()
         );
     }

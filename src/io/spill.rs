@@ -160,6 +160,21 @@ impl<const W: usize> SpillReader<W> {
         Ok(self.buf[(idx - self.buf_start) as usize])
     }
 
+    /// The first index whose record fails `pred`, for records on which `pred`
+    /// holds for a prefix (binary search with [`Self::get`]).
+    pub fn partition_point(&mut self, mut pred: impl FnMut(&[f64; W]) -> bool) -> Result<u64> {
+        let (mut lo, mut hi) = (0, self.count);
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if pred(&self.get(mid)?) {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        Ok(lo)
+    }
+
     pub fn next_record(&mut self) -> Result<Option<[f64; W]>> {
         let idx = if self.reverse {
             if self.next == 0 {

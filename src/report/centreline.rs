@@ -617,6 +617,34 @@ pub fn bends(samples: &[NavSample], cfg: &BendConfig) -> Vec<Bend> {
     fit.finish()
 }
 
+/// The local flat-Earth frame [`decimate`] measures in: metres east, north
+/// and up from the first point (export's spilled line uses the same).
+#[derive(Clone, Copy, Debug)]
+pub struct DecimationFrame {
+    origin: [f64; 3],
+    m_per_deg_lon: f64,
+}
+
+impl DecimationFrame {
+    const M_PER_DEG_LAT: f64 = 111_320.0;
+
+    pub fn at(p0: &CentrelinePoint) -> Self {
+        Self {
+            origin: [p0.latitude_deg, p0.longitude_deg, p0.height_m],
+            m_per_deg_lon: Self::M_PER_DEG_LAT * p0.latitude_deg.to_radians().cos(),
+        }
+    }
+
+    pub fn xyz(&self, p: &CentrelinePoint) -> Vector3<f64> {
+        let o = &self.origin;
+        Vector3::new(
+            (p.longitude_deg - o[1]) * self.m_per_deg_lon,
+            (p.latitude_deg - o[0]) * Self::M_PER_DEG_LAT,
+            p.height_m - o[2],
+        )
+    }
+}
+
 /// The point strictly between `a` and `b` farthest from their chord (the
 /// Douglas-Peucker step) and its distance, with `xyz(i)` the position of point i
 /// (m); `(0, a)` when there is none. Shared by [`decimate`] and export's spilled line.
@@ -652,19 +680,8 @@ pub fn decimate(points: &[CentrelinePoint], tol_m: f64) -> Vec<usize> {
     if n <= 2 {
         return (0..n).collect();
     }
-    let p0 = &points[0];
-    let m_per_deg_lat = 111_320.0;
-    let m_per_deg_lon = m_per_deg_lat * p0.latitude_deg.to_radians().cos();
-    let xyz: Vec<Vector3<f64>> = points
-        .iter()
-        .map(|p| {
-            Vector3::new(
-                (p.longitude_deg - p0.longitude_deg) * m_per_deg_lon,
-                (p.latitude_deg - p0.latitude_deg) * m_per_deg_lat,
-                p.height_m - p0.height_m,
-            )
-        })
-        .collect();
+    let frame = DecimationFrame::at(&points[0]);
+    let xyz: Vec<Vector3<f64>> = points.iter().map(|p| frame.xyz(p)).collect();
     let mut keep = vec![false; n];
     keep[0] = true;
     keep[n - 1] = true;
