@@ -86,7 +86,11 @@ pub enum Direction {
 #[derive(Clone, Debug)]
 pub struct FilterConfig {
     pub class: SensorClass,
-    /// Covariance propagation period, s.
+    /// Covariance propagation period, s. 0.2 s gave the same accuracy on the
+    /// 18 benchmark runs (H80, V80 within 0.001 m) but loses the 1 km run
+    /// across a 60 s IMU gap (tests/reliability.rs): the forward heading is
+    /// overconfident after a gap (BENCHMARKS.md, "Covariance period"), and
+    /// 0.2 s tips its error at the next marker past the gate. Kept at 0.1 s.
     pub cov_period_s: f64,
     /// Non-holonomic constraint noise: lateral and vertical body velocity, m/s
     /// (the pig rides the pipe wall on its cups; welds and ovality jolt it by
@@ -302,8 +306,7 @@ fn update_with<const M: usize, const S: usize>(
         s_diag[i] = p.innovation_variance(&put_row(h, i), r_diag[i]);
     }
     // Gate on the full innovation covariance H P Hᵀ + R.
-    let pc = p.covariance();
-    let s_full = h * pc * h.transpose() + SMatrix::<f64, M, M>::from_diagonal(r_diag);
+    let s_full = p.projected_covariance(h) + SMatrix::<f64, M, M>::from_diagonal(r_diag);
     let nis = s_full
         .cholesky()
         .map(|c| y.dot(&c.solve(y)))
@@ -908,7 +911,7 @@ impl Ekf {
     /// Covariance of the navigation errors (δr ENU m, δv m/s, φ rad): the
     /// block the forward–backward merge combines.
     pub fn nav_covariance(&self) -> SMatrix<f64, 9, 9> {
-        on_cov!(&self.p, p => p.covariance().fixed_view::<9, 9>(POS, POS).into_owned())
+        on_cov!(&self.p, p => p.leading_covariance::<9>())
     }
 
     /// 1σ position (E, N, U, m) and attitude (about E, N, U, rad) uncertainty.

@@ -145,6 +145,34 @@ impl<const N: usize> UdCovariance<N> {
         p
     }
 
+    /// The leading K×K block of P (the first K states), exactly symmetric,
+    /// in O(K² N) without forming P: P_ik = Σ_{j ≥ k} u_ij d_j u_kj, i ≤ k < K.
+    pub fn leading_covariance<const K: usize>(&self) -> SMatrix<f64, K, K> {
+        const { assert!(K <= N, "the block is larger than the state") };
+        let mut p = SMatrix::<f64, K, K>::zeros();
+        for k in 0..K {
+            for i in 0..=k {
+                let mut s = 0.0;
+                for j in k..N {
+                    s += self.u[(i, j)] * self.d[j] * self.u[(k, j)];
+                }
+                p[(i, k)] = s;
+                p[(k, i)] = s;
+            }
+        }
+        p
+    }
+
+    /// H P Hᵀ for M rows H, as (H U) D (H U)ᵀ without forming P (O(M N²)).
+    pub fn projected_covariance<const M: usize>(
+        &self,
+        h: &SMatrix<f64, M, N>,
+    ) -> SMatrix<f64, M, M> {
+        let a = h * self.u;
+        let ad = SMatrix::<f64, M, N>::from_fn(|r, c| a[(r, c)] * self.d[c]);
+        ad * a.transpose()
+    }
+
     /// Diagonal of P, P_ii = Σ_{j ≥ i} u_ij² d_j, in O(N²) without forming P.
     pub fn diagonal_variances(&self) -> SVector<f64, N> {
         SVector::from_fn(|i, _| (i..N).map(|j| self.u[(i, j)].powi(2) * self.d[j]).sum())
@@ -200,20 +228,58 @@ impl<const N: usize> UdCovariance<N> {
         g_upper: bool,
     ) -> Result<(), UdError> {
         // Rows of W stored as columns (contiguous in column-major storage):
-        // wa = (Φ U)ᵀ, wb = Gᵀ.
-        let mut wa: SMatrix<f64, N, N> = (phi * self.u).transpose();
-        let mut wb = gt;
+        // wa = (Φ U)ᵀ, wb = Gᵀ. Column i of wa is Σ_k Φ_ik (row k of U)ᵀ; row
+        // k of U is zero before k, and Φ's zeros (most of a transition
+        // matrix's entries) are skipped.
+        let ut = self.u.transpose();
+        let mut wa = SMatrix::<f64, N, N>::zeros();
+        for i in 0..N {
+            for k in 0..N {
+                let a = phi[(i, k)];
+                if a != 0.0 {
+                    let src = &ut.as_slice()[k * N + k..(k + 1) * N];
+                    let dst = &mut wa.as_mut_slice()[i * N + k..(i + 1) * N];
+                    for (x, y) in dst.iter_mut().zip(src) {
+                        *x += a * y;
+                    }
+                }
+            }
+        }
+        // Only the rows of G with q_k > 0 carry weight in D̃; the others never
+        // enter a weighted product and are left out (most states have none:
+        // the position and the random constants). wb holds the m kept rows.
+        let mut rows = [0usize; M];
+        let mut m = 0;
+        for k in 0..M {
+            if q_diag[k] > 0.0 {
+                rows[m] = k;
+                m += 1;
+            }
+        }
+        let mut wb = SMatrix::<f64, M, N>::zeros();
+        let mut q = SVector::<f64, M>::zeros();
+        for (p, &k) in rows[..m].iter().enumerate() {
+            q[p] = q_diag[k];
+            for j in 0..N {
+                wb[(p, j)] = gt[(k, j)];
+            }
+        }
         let mut u = SMatrix::<f64, N, N>::identity();
         let mut d = SVector::<f64, N>::zeros();
         for j in (0..N).rev() {
-            let lo = if g_upper { j } else { 0 };
+            // With G = I, column j of wb is zero in the rows of G before j.
+            let lo = if g_upper {
+                rows[..m].partition_point(|&k| k < j)
+            } else {
+                0
+            };
             // c = D̃ w_j, d⁺_j = w_jᵀ D̃ w_j (Bierman 1977 §VI.4, MWGS)
             let ca: SVector<f64, N> = wa.column(j).component_mul(&self.d);
             let mut cb = SVector::<f64, M>::zeros();
-            for k in lo..M {
-                cb[k] = wb[(k, j)] * q_diag[k];
+            for p in lo..m {
+                cb[p] = wb[(p, j)] * q[p];
             }
-            let dj = wa.column(j).dot(&ca) + dot_from(&wb, j, &cb, lo);
+            let dj = wa.column(j).dot(&ca) + dot_range(&wb, j, &cb, lo, m);
             if !dj.is_finite() {
                 return Err(UdError::NonFiniteTimeUpdate);
             }
@@ -225,10 +291,10 @@ impl<const N: usize> UdCovariance<N> {
             let inv_dj = 1.0 / dj;
             for i in 0..j {
                 // u⁺_ij = w_iᵀ D̃ w_j / d⁺_j ; w_i ← w_i − u⁺_ij w_j
-                let uij = (wa.column(i).dot(&ca) + dot_from(&wb, i, &cb, lo)) * inv_dj;
+                let uij = (wa.column(i).dot(&ca) + dot_range(&wb, i, &cb, lo, m)) * inv_dj;
                 u[(i, j)] = uij;
-                axpy_column(&mut wa, i, j, -uij, 0);
-                axpy_column(&mut wb, i, j, -uij, lo);
+                axpy_column(&mut wa, i, j, -uij, 0, N);
+                axpy_column(&mut wb, i, j, -uij, lo, m);
             }
         }
         if !u.iter().all(|x| x.is_finite()) {
@@ -428,17 +494,29 @@ fn check_q<const M: usize>(q_diag: &SVector<f64, M>) -> Result<(), UdError> {
 
 /// Σ_{k ≥ lo} w_ki c_k (column i of a column-major matrix).
 #[inline]
-fn dot_from<const R: usize, const C: usize>(
+fn dot_range<const R: usize, const C: usize>(
     w: &SMatrix<f64, R, C>,
     i: usize,
     c: &SVector<f64, R>,
     lo: usize,
+    hi: usize,
 ) -> f64 {
-    let wi = &w.as_slice()[i * R + lo..(i + 1) * R];
-    wi.iter().zip(&c.as_slice()[lo..]).map(|(a, b)| a * b).sum()
+    let wi = &w.as_slice()[i * R + lo..i * R + hi];
+    let ci = &c.as_slice()[lo..hi];
+    // Four partial sums: a single running sum is bound by the add latency.
+    let mut acc = [0.0; 4];
+    let (wc, wr) = wi.split_at(wi.len() / 4 * 4);
+    let (cc, cr) = ci.split_at(wc.len());
+    for (a, b) in wc.chunks_exact(4).zip(cc.chunks_exact(4)) {
+        for l in 0..4 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    let tail: f64 = wr.iter().zip(cr).map(|(a, b)| a * b).sum();
+    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
 }
 
-/// w_ki ← w_ki + a w_kj for k ≥ lo, on columns i < j of a column-major matrix.
+/// w_ki ← w_ki + a w_kj for lo ≤ k < hi, on columns i < j of a column-major matrix.
 #[inline]
 fn axpy_column<const R: usize, const C: usize>(
     w: &mut SMatrix<f64, R, C>,
@@ -446,11 +524,12 @@ fn axpy_column<const R: usize, const C: usize>(
     j: usize,
     a: f64,
     lo: usize,
+    hi: usize,
 ) {
     debug_assert!(i < j);
     let (left, right) = w.as_mut_slice().split_at_mut(j * R);
-    let wi = &mut left[i * R + lo..(i + 1) * R];
-    let wj = &right[lo..R];
+    let wi = &mut left[i * R + lo..i * R + hi];
+    let wj = &right[lo..hi];
     for (x, y) in wi.iter_mut().zip(wj) {
         *x += a * y;
     }

@@ -1268,6 +1268,13 @@ pub fn process(
         bail!("{} exists; pass --force to replace it", output.display());
     }
     let survey = Survey::read_path(survey_path)?;
+    // The copy of every input record into the output (decompression and
+    // recompression: a core's work) needs nothing from the index scan or
+    // the filters, so it starts first and runs beside the scan and passes 1
+    // and 2; the /nav/* topics follow it in pass 3. The writer's calls, and
+    // so the output bytes, are in the same order. Any early return below
+    // cancels it and removes its temporary file.
+    let mut copy = CopyThread::start(input, &output)?;
     let mut index = read_input_index(input, opts.quiet)?;
     index.correction = opts.calibration.as_ref().map(|(_, c)| c.correction());
     if opts.aiding == Aiding::Full
@@ -1339,11 +1346,6 @@ pub fn process(
     let period_ns = (1e9 / opts.rate_hz).round() as u64;
     let (t_first, t_last) = (summary.message_start_time_ns, summary.message_end_time_ns);
 
-    // The copy of every input record into the output (decompression and
-    // recompression: a core's work) needs nothing from the filters, so it
-    // runs beside passes 1 and 2; the /nav/* topics follow it in pass 3.
-    // The writer's calls, and so the output bytes, are in the same order.
-    let cancel = AtomicBool::new(false);
     let timing = Mutex::new(Vec::new());
     // The forward read's check notes (the input faults it excluded or
     // repaired), reported with the input's other faults.
@@ -1360,19 +1362,6 @@ pub fn process(
         }
     };
     std::thread::scope(|scope| {
-        let copier = scope.spawn(|| -> Result<McapWriter> {
-            let t0 = Instant::now();
-            let mut w = McapWriter::create_with(
-                &output,
-                WriterOptions {
-                    compression_level: OUTPUT_ZSTD_LEVEL,
-                    ..WriterOptions::default()
-                },
-            )?;
-            crate::io::copy_recovering(input, &mut w, &cancel)?;
-            timed("copy", "copy input records", t0);
-            Ok(w)
-        });
         let passes = || -> Result<_> {
             // Pass 1: alignment and the forward filter.
             let fwd_stage = ForwardStage {
@@ -1503,11 +1492,20 @@ pub fn process(
         let navigated = passes();
         if navigated.is_err() {
             // Stop the copy: its writer is dropped and removes its temp file.
-            cancel.store(true, Ordering::Relaxed);
+            copy.cancel();
         }
-        let copied = copier
-            .join()
-            .map_err(|_| anyhow::anyhow!("the copy of {} panicked", input.display()))?;
+        let copied = copy.join();
+        if let Ok((_, busy_s)) = &copied
+            && let Ok(mut v) = timing.lock()
+        {
+            v.push(StageTiming {
+                pass: "copy".into(),
+                stage: "copy input records".into(),
+                items: 0,
+                busy_s: *busy_s,
+                blocked_s: 0.0,
+            });
+        }
         let (fwd_spill, alignment, mut fwd_done, merged, bwd_done, checker) = navigated?;
         let notes = input_notes
             .lock()
@@ -1527,7 +1525,7 @@ pub fn process(
                 .into_iter()
                 .map(|(t, text)| Event::warn(t, format!("{}: {text}", input.display()))),
         );
-        let writer = copied?;
+        let (writer, _) = copied?;
         // check-markers (the odometer against the survey, independent of the
         // filters) on the record the forward pass made: the "suspicious"
         // part of each marker's verdict.
@@ -1608,6 +1606,68 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
 /// linear scan of the intact chunks (a truncated file, a corrupt chunk). Each
 /// damage becomes a warning event (and a line on stderr) naming the file,
 /// bytes and times.
+/// The copy of every input record into the output, on its own thread
+/// (`process`'s first stage). Dropped before [`CopyThread::join`], it
+/// cancels the copy and waits for it, so its writer removes the temporary
+/// file.
+struct CopyThread {
+    cancel: Arc<AtomicBool>,
+    handle: Option<std::thread::JoinHandle<Result<(McapWriter, f64)>>>,
+    input: PathBuf,
+}
+
+impl CopyThread {
+    fn start(input: &Path, output: &Path) -> Result<Self> {
+        let cancel = Arc::new(AtomicBool::new(false));
+        let (flag, src, dst) = (
+            Arc::clone(&cancel),
+            input.to_path_buf(),
+            output.to_path_buf(),
+        );
+        let handle = std::thread::Builder::new()
+            .name("pignav-copy".into())
+            .spawn(move || -> Result<(McapWriter, f64)> {
+                let t0 = Instant::now();
+                let mut w = McapWriter::create_with(
+                    &dst,
+                    WriterOptions {
+                        compression_level: OUTPUT_ZSTD_LEVEL,
+                        ..WriterOptions::default()
+                    },
+                )?;
+                crate::io::copy_recovering(&src, &mut w, &flag)?;
+                Ok((w, t0.elapsed().as_secs_f64()))
+            })
+            .context("cannot start the copy thread")?;
+        Ok(Self {
+            cancel,
+            handle: Some(handle),
+            input: input.to_path_buf(),
+        })
+    }
+
+    fn cancel(&self) {
+        self.cancel.store(true, Ordering::Relaxed);
+    }
+
+    /// The writer with every input record copied, and the copy's busy seconds.
+    fn join(&mut self) -> Result<(McapWriter, f64)> {
+        let handle = self.handle.take().context("the copy was already joined")?;
+        handle
+            .join()
+            .map_err(|_| anyhow::anyhow!("the copy of {} panicked", self.input.display()))?
+    }
+}
+
+impl Drop for CopyThread {
+    fn drop(&mut self) {
+        if let Some(h) = self.handle.take() {
+            self.cancel();
+            let _ = h.join();
+        }
+    }
+}
+
 fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
     let scan = crate::io::scan(input)?;
     let mut events = Vec::new();

@@ -1,0 +1,86 @@
+//! Cost of one covariance time step of the 24-state error model (issue 7:
+//! the filter stages bound `process`): the dynamics matrix F, the transition
+//! Φ = I + FΔt + ½(FΔt)², Thornton's time update of U-D factors, and the 9×9
+//! navigation block of P that the merge and the output need.
+//!
+//! Run with `cargo bench --bench covariance`.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::Vector3;
+use pignav::earth::Geodetic;
+use pignav::earth::attitude::{Euler, quat_from_euler};
+use pignav::filter::UdCovariance;
+use pignav::filter::model::{
+    self, Linearization, N, SensorClass, StateMat, StateVec, initial_variances,
+};
+use pignav::ins::NavState;
+
+fn linearization() -> Linearization {
+    let s = NavState {
+        t_ns: 0,
+        pos: Geodetic::from_deg(52.0, 48.0, 100.0),
+        vel_enu_m_s: Vector3::new(1.0, 2.8, 0.02),
+        att: quat_from_euler(&Euler {
+            heading_rad: 0.35,
+            pitch_rad: 0.01,
+            roll_rad: 1.2,
+        }),
+    };
+    let f_b = s.att.inverse() * Vector3::new(0.01, 0.02, 9.81);
+    Linearization::at(&s, &f_b)
+}
+
+/// A covariance as the filter holds it in motion: the initial one after a
+/// few hundred steps with correlations built up.
+fn warmed(class: &SensorClass, lin: &Linearization) -> UdCovariance<N> {
+    let p0: StateVec = initial_variances(
+        class,
+        Vector3::new(0.1, 0.1, 0.15),
+        0.01,
+        Vector3::new(1e-4, 1e-4, 1e-3),
+    );
+    let mut p = UdCovariance::from_diagonal(&p0).expect("positive variances");
+    let f: StateMat = model::dynamics(lin, class);
+    let phi = model::transition(&f, 0.1);
+    let q = model::process_noise::<N>(class, 0.1);
+    for _ in 0..300 {
+        p.time_update(&phi, &q).expect("finite");
+    }
+    p
+}
+
+fn covariance(c: &mut Criterion) {
+    let class = SensorClass::default();
+    let lin = linearization();
+    let f: StateMat = model::dynamics(&lin, &class);
+    let phi = model::transition(&f, 0.1);
+    let q = model::process_noise::<N>(&class, 0.1);
+    let p = warmed(&class, &lin);
+    let mut g = c.benchmark_group("covariance");
+    g.bench_function("dynamics_24", |b| {
+        b.iter(|| model::dynamics::<N>(black_box(&lin), black_box(&class)))
+    });
+    g.bench_function("transition_24", |b| {
+        b.iter(|| model::transition(black_box(&f), black_box(0.1)))
+    });
+    g.bench_function("time_update_24", |b| {
+        b.iter(|| {
+            let mut p = black_box(p);
+            p.time_update(black_box(&phi), black_box(&q))
+                .expect("finite");
+            p
+        })
+    });
+    g.bench_function("full_covariance_24", |b| {
+        b.iter(|| black_box(&p).covariance())
+    });
+    g.bench_function("nav_block_9_of_24", |b| {
+        b.iter(|| black_box(&p).leading_covariance::<9>())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, covariance);
+criterion_main!(benches);
