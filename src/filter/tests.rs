@@ -204,6 +204,16 @@ fn roundtrip<const N: usize>(cases: u32) {
             let dv = ud.diagonal_variances();
             let e_diag = rel(&dv, &pr.p0.diagonal());
             prop_assert!(e_diag <= 1e-12, "diagonal rel {}", e_diag);
+            // The leading block sums the same products as covariance(): equal bits.
+            let full = ud.covariance();
+            let block: SMatrix<f64, 3, 3> = ud.leading_covariance::<3>();
+            prop_assert_eq!(block, full.fixed_view::<3, 3>(0, 0).into_owned());
+            // H P Hᵀ from the factors, against the formed P (rounding only).
+            if let Some((h, _, _)) = pr.meas.first() {
+                let h2 = SMatrix::<f64, 2, N>::from_rows(&[*h, h.map(|x| 0.5 * x + 0.1)]);
+                let e_hph = rel(&ud.projected_covariance(&h2), &(h2 * full * h2.transpose()));
+                prop_assert!(e_hph <= 1e-12, "H P Hᵀ rel {}", e_hph);
+            }
             Ok(())
         })
         .unwrap();
