@@ -4,7 +4,7 @@
 //! pass 1  read /imu /odometer /marker_pass ──► align + forward filter ──► spill F
 //! pass 2  read the same in reverse time   ──► backward filter, merge with F (read in reverse) ──► spill M
 //! pass 3  M read in time order ──► /nav/* topics ──► OUT.mcap
-//! copy    every input record ──► OUT.mcap (its own thread, beside passes 1 and 2)
+//! copy    every input record ──► OUT.mcap (its own thread, from the start: beside the index scan and passes 1 and 2)
 //! ```
 //! Memory does not grow with the run: the inputs stream by chunk, the forward
 //! solution waits on disk for the backward pass, the merged solution for the
