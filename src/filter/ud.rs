@@ -130,19 +130,7 @@ impl<const N: usize> UdCovariance<N> {
 
     /// Reconstructs P = U D Uᵀ, exactly symmetric (upper triangle mirrored).
     pub fn covariance(&self) -> SMatrix<f64, N, N> {
-        let mut p = SMatrix::<f64, N, N>::zeros();
-        for k in 0..N {
-            for i in 0..=k {
-                // P_ik = Σ_{j ≥ k} u_ij d_j u_kj (i ≤ k)
-                let mut s = 0.0;
-                for j in k..N {
-                    s += self.u[(i, j)] * self.d[j] * self.u[(k, j)];
-                }
-                p[(i, k)] = s;
-                p[(k, i)] = s;
-            }
-        }
-        p
+        self.leading_covariance::<N>()
     }
 
     /// The leading K×K block of P (the first K states), exactly symmetric,
