@@ -9,25 +9,16 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::Vector3;
-use pignav::earth::Geodetic;
-use pignav::earth::attitude::{Euler, quat_from_euler};
 use pignav::filter::UdCovariance;
 use pignav::filter::model::{
     self, Linearization, N, SensorClass, StateMat, StateVec, initial_variances,
 };
-use pignav::ins::NavState;
+
+mod common;
 
 fn linearization() -> Linearization {
-    let s = NavState {
-        t_ns: 0,
-        pos: Geodetic::from_deg(52.0, 48.0, 100.0),
-        vel_enu_m_s: Vector3::new(1.0, 2.8, 0.02),
-        att: quat_from_euler(&Euler {
-            heading_rad: 0.35,
-            pitch_rad: 0.01,
-            roll_rad: 1.2,
-        }),
-    };
+    // Rolled well away from level, so every roll-dependent term is non-zero.
+    let s = common::moving_state(1.2);
     let f_b = s.att.inverse() * Vector3::new(0.01, 0.02, 9.81);
     Linearization::at(&s, &f_b)
 }

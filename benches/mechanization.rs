@@ -10,25 +10,17 @@ use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::Vector3;
-use pignav::earth::attitude::{Euler, quat_from_euler};
-use pignav::earth::{Geodetic, earth_rate_enu_rad_s, gravity_enu_m_s2};
+use pignav::earth::{earth_rate_enu_rad_s, gravity_enu_m_s2};
 use pignav::ins::{ImuIncrement, NavState, Strapdown, step_backward};
+
+mod common;
 
 const N: usize = 100_000;
 const DT_S: f64 = 0.005;
 const DT_NS: u64 = 5_000_000;
 
 fn start_state() -> NavState {
-    NavState {
-        t_ns: 0,
-        pos: Geodetic::from_deg(52.0, 48.0, 100.0),
-        vel_enu_m_s: Vector3::new(1.0, 2.8, 0.02),
-        att: quat_from_euler(&Euler {
-            heading_rad: 0.35,
-            pitch_rad: 0.01,
-            roll_rad: -0.02,
-        }),
-    }
+    common::moving_state(-0.02)
 }
 
 /// Increments of a body moving at ~3 m/s: the Earth rate and gravity
