@@ -1602,10 +1602,6 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
     Ok((n, scan_s, t1.elapsed().as_secs_f64()))
 }
 
-/// Reads the input's index: its own summary when intact, else one built by a
-/// linear scan of the intact chunks (a truncated file, a corrupt chunk). Each
-/// damage becomes a warning event (and a line on stderr) naming the file,
-/// bytes and times.
 /// The copy of every input record into the output, on its own thread
 /// (`process`'s first stage). Dropped before [`CopyThread::join`], it
 /// cancels the copy and waits for it, so its writer removes the temporary
@@ -1668,6 +1664,10 @@ impl Drop for CopyThread {
     }
 }
 
+/// Reads the input's index: its own summary when intact, else one built by a
+/// linear scan of the intact chunks (a truncated file, a corrupt chunk). Each
+/// damage becomes a warning event (and a line on stderr) naming the file,
+/// bytes and times.
 fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
     let scan = crate::io::scan(input)?;
     let mut events = Vec::new();
