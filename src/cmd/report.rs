@@ -287,23 +287,10 @@ mod tests {
             },
             &mut rng,
         );
-        let ds = 0.3;
-        let samples: Vec<NavSample> = (0..=(r.length_m / ds) as usize)
-            .map(|k| {
-                let s = k as f64 * ds;
-                NavSample {
-                    t_ns: k as u64 * 100_000_000,
-                    distance_m: s,
-                    latitude_deg: 52.0 + s * 1e-5,
-                    longitude_deg: 48.0,
-                    height_m: 100.0,
-                    heading_deg: r.heading.eval(s).0.to_degrees().rem_euclid(360.0),
-                    pitch_deg: r.pitch.eval(s).0.to_degrees(),
-                    roll_deg: 0.0,
-                    sigma_enu_m: [0.1; 3],
-                }
-            })
-            .collect();
+        // Every 0.3 m (10 Hz at 3 m/s), without attitude noise.
+        let samples = crate::report::centreline::tests::sample(
+            &r.heading, &r.pitch, r.length_m, 0.3, 0.0, 0.0, 2,
+        );
         let cfg = BendConfig {
             outer_diameter_m: d_m,
             ..Default::default()

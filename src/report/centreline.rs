@@ -707,4 +707,4 @@ mod stream;
 pub use stream::{BendFit, BendRegions, BendScan, FitPoint};
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

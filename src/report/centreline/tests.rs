@@ -8,7 +8,7 @@ use crate::sim::route::{self, Channel, Route, RoutePlan, TruthBend};
 /// length [`GM_LENGTH_M`]. The demo run's smoothed attitude error changes by
 /// 0.0003° (1 sigma) from one epoch to the next and is 0.015° (1 sigma) over
 /// the run; the tests below use 10 and 3 times that.
-fn sample(
+pub(crate) fn sample(
     heading: &Channel,
     pitch: &Channel,
     length_m: f64,
