@@ -721,15 +721,15 @@ impl<'a> SpilledBends<'a> {
         if count == 0 {
             return Ok((count, vec![]));
         }
-        let mut fit = regions.fitter();
+        let mut fitter = regions.fitter();
         let mut r = g.reader(false)?;
-        while !fit.done()
+        while !fitter.done()
             && let Some(rec) = r.next_record()?
         {
             crate::interrupt::check()?;
-            fit.push(&FitPoint::from_array(&rec));
+            fitter.push(&FitPoint::from_array(&rec));
         }
-        Ok((count, fit.finish()))
+        Ok((count, fitter.finish()))
     }
 }
 

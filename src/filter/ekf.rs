@@ -89,8 +89,9 @@ pub struct FilterConfig {
     /// Covariance propagation period, s. 0.2 s gave the same accuracy on the
     /// 18 benchmark runs (H80, V80 within 0.001 m) but loses the 1 km run
     /// across a 60 s IMU gap (tests/reliability.rs): the forward heading is
-    /// overconfident after a gap (BENCHMARKS.md, "Covariance period"), and
-    /// 0.2 s tips its error at the next marker past the gate. Kept at 0.1 s.
+    /// overconfident after a gap (BENCHMARKS.md, `pignav process` at scale,
+    /// session 6), and 0.2 s tips its error at the next marker past the gate.
+    /// Kept at 0.1 s.
     pub cov_period_s: f64,
     /// Non-holonomic constraint noise: lateral and vertical body velocity, m/s
     /// (the pig rides the pipe wall on its cups; welds and ovality jolt it by

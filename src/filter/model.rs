@@ -196,7 +196,7 @@ pub fn dynamics<const S: usize>(lin: &Linearization, class: &SensorClass) -> SMa
 
 /// Transition matrix over `dt_s` to second order: Φ = I + F Δt + ½ (F Δt)²
 /// (Groves eq. 3.34 truncated; F changes slowly over the 0.1 s steps used).
-/// F has about 80 non-zero entries of 576 ([`dynamics`]), so the square is
+/// F has about 80 non-zero entries of S² ≥ 576 ([`dynamics`]), so the square is
 /// formed column by column from the non-zero entries only.
 pub fn transition<const S: usize>(f: &SMatrix<f64, S, S>, dt_s: f64) -> SMatrix<f64, S, S> {
     let fdt = f * dt_s;
@@ -355,7 +355,11 @@ mod tests {
     /// model's F and on a dense F with no zero entry.
     #[test]
     fn transition_equals_the_dense_second_order_series() {
-        let c = dcm_of(0.35, 0.01, 1.2);
+        let c = crate::earth::attitude::dcm_from_euler(&Euler {
+            heading_rad: 0.35,
+            pitch_rad: 0.01,
+            roll_rad: 1.2,
+        });
         let s = NavState {
             t_ns: 0,
             pos: Geodetic::from_deg(52.0, 48.0, 100.0),
@@ -374,14 +378,6 @@ mod tests {
         }
         check(&f_model, 0.1);
         check(&f_dense, 0.01);
-    }
-
-    fn dcm_of(heading_rad: f64, pitch_rad: f64, roll_rad: f64) -> Matrix3<f64> {
-        crate::earth::attitude::dcm_from_euler(&Euler {
-            heading_rad,
-            pitch_rad,
-            roll_rad,
-        })
     }
 
     /// Increments of a body moving on a circle at constant speed and height,

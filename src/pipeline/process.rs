@@ -1350,13 +1350,13 @@ pub fn process(
     // The forward read's check notes (the input faults it excluded or
     // repaired), reported with the input's other faults.
     let input_notes = Arc::new(Mutex::new(Vec::new()));
-    let timed = |pass: &str, stage: &str, t0: Instant| {
+    let timed = |pass: &str, stage: &str, busy_s: f64| {
         if let Ok(mut v) = timing.lock() {
             v.push(StageTiming {
                 pass: pass.into(),
                 stage: stage.into(),
                 items: 0,
-                busy_s: t0.elapsed().as_secs_f64(),
+                busy_s,
                 blocked_s: 0.0,
             });
         }
@@ -1438,7 +1438,7 @@ pub fn process(
                     Some(Err(e)) => Err(e),
                     None => Err("not run".to_string()),
                 };
-                timed("check", "check-markers", t_check);
+                timed("check", "check-markers", t_check.elapsed().as_secs_f64());
                 check
             });
 
@@ -1495,16 +1495,8 @@ pub fn process(
             copy.cancel();
         }
         let copied = copy.join();
-        if let Ok((_, busy_s)) = &copied
-            && let Ok(mut v) = timing.lock()
-        {
-            v.push(StageTiming {
-                pass: "copy".into(),
-                stage: "copy input records".into(),
-                items: 0,
-                busy_s: *busy_s,
-                blocked_s: 0.0,
-            });
+        if let Ok((_, busy_s)) = &copied {
+            timed("copy", "copy input records", *busy_s);
         }
         let (fwd_spill, alignment, mut fwd_done, merged, bwd_done, checker) = navigated?;
         let notes = input_notes
@@ -1565,7 +1557,11 @@ pub fn process(
             launch_start,
             t_last,
         )?;
-        timed("write", "/nav/* topics and summary", t0);
+        timed(
+            "write",
+            "/nav/* topics and summary",
+            t0.elapsed().as_secs_f64(),
+        );
         done.timing = timing.lock().map(|v| v.clone()).unwrap_or_default();
         Ok(done)
     })
