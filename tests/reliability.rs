@@ -111,7 +111,11 @@ fn warning_with(out: &Path, parts: &[&str]) -> (u64, String) {
 }
 
 fn smoothed(out: &Path) -> Vec<NavState> {
-    IndexedMessages::open(out, &["/nav/smoothed"], None, Order::Forward)
+    nav_states(out, "/nav/smoothed")
+}
+
+fn nav_states(path: &Path, topic: &str) -> Vec<NavState> {
+    IndexedMessages::open(path, &[topic], None, Order::Forward)
         .unwrap()
         .map(|m| m.unwrap().decode().unwrap())
         .collect()
@@ -807,16 +811,35 @@ fn imu_gaps_of_one_sample_to_a_minute_are_reported_and_bridged() {
 
 /// The base run with a 60 s IMU gap 40 s after departure (the wheels keep
 /// counting; about 180 m of path, the tool turning some 10° in it), processed
-/// with `extra`: how far its final chainage is from the clean run's, and its
-/// largest horizontal distance from the clean run after the gap, m.
-fn across_a_60_s_imu_gap(extra: &[&str]) -> (f64, f64) {
+/// with `extra` and `--diagnostics`: how far its final chainage is from the
+/// clean run's, its largest horizontal distance from the clean run after the
+/// gap, m, and the forward filter's largest heading error after the gap in
+/// units of its own σ (against the simulator's truth).
+fn across_a_60_s_imu_gap(extra: &[&str]) -> (f64, f64, f64) {
     let tmp = tempfile::tempdir().unwrap();
     let f = tmp.path().join("gap.mcap");
     let dep = departure_ns();
     let long = (dep + 40_000_000_000, dep + 100_000_000_000);
     rewrite_imu(&run(), &f, |s| !(long.0..long.1).contains(&s.timestamp_ns));
     let out = tmp.path().join("o.mcap");
-    assert_ok(&process(&f, &out, extra));
+    let mut args = extra.to_vec();
+    args.push("--diagnostics");
+    assert_ok(&process(&f, &out, &args));
+    let truth: std::collections::BTreeMap<u64, NavState> =
+        nav_states(&base().join("truth.mcap"), "/truth/nav")
+            .into_iter()
+            .map(|n| (n.timestamp_ns, n))
+            .collect();
+    let mut heading_in_sigma = 0.0f64;
+    for n in nav_states(&out, "/nav/forward") {
+        if let Some(t) = truth.get(&n.timestamp_ns)
+            && n.timestamp_ns >= long.1
+        {
+            let e = (n.heading_deg - t.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
+            let sigma = n.attitude_sigma_deg.as_ref().unwrap().x;
+            heading_in_sigma = heading_in_sigma.max(e.abs() / sigma);
+        }
+    }
     let (nav, clean) = (smoothed(&out), smoothed(clean_output()));
     assert_eq!(
         nav.last().unwrap().timestamp_ns,
@@ -837,9 +860,9 @@ fn across_a_60_s_imu_gap(extra: &[&str]) -> (f64, f64) {
         }
     }
     eprintln!(
-        "60 s IMU gap {extra:?}: chainage off {d:.2} m; max horizontal difference from the clean run after it {after:.2} m"
+        "60 s IMU gap {extra:?}: chainage off {d:.2} m; max horizontal difference from the clean run after it {after:.2} m; forward heading error after it at most {heading_in_sigma:.2} σ"
     );
-    (d, after)
+    (d, after, heading_in_sigma)
 }
 
 #[test]
@@ -853,19 +876,32 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
     // the solution after the gap is the clean run's within 5 m (0.5 m today;
     // ~100 m while the gap's attitude uncertainty was added call by call and
     // the wheels' updates in the gap "estimated" the held attitude).
-    let (d, after) = across_a_60_s_imu_gap(&[]);
+    let (d, after, heading_in_sigma) = across_a_60_s_imu_gap(&[]);
     assert!(d.abs() < 5.0, "distance off by {d} m");
     assert!(after < 5.0, "{after} m from the clean run after the gap");
+    // The heading σ after the gap is honest: the error stays within 3σ at
+    // every point (1.6σ at most today; 3.9σ, and beyond 3σ on half the points,
+    // while the linearized odometer rows took a 30° σ down to 1° in 18 s).
+    assert!(
+        heading_in_sigma < 3.0,
+        "heading error {heading_in_sigma} σ after the gap"
+    );
 }
 
 #[test]
 // The same gap with the odometer as position (zIII): the odometric point is
 // carried across it with the held attitude, then the run goes on; the same
-// bounds (0.1 m after the gap today).
+// bounds (0.4 m after the gap today).
 fn odometer_as_position_navigates_across_an_imu_gap() {
-    let (d, after) = across_a_60_s_imu_gap(&["--odometer", "position"]);
+    let (d, after, heading_in_sigma) = across_a_60_s_imu_gap(&["--odometer", "position"]);
     assert!(d.abs() < 5.0, "distance off by {d} m");
     assert!(after < 5.0, "{after} m from the clean run after the gap");
+    // 1.9σ at most today (4.3σ without the second-order terms in the
+    // odometric point's noise).
+    assert!(
+        heading_in_sigma < 3.0,
+        "heading error {heading_in_sigma} σ after the gap"
+    );
 }
 
 // ------------------------------------------------------------ 5. value faults

@@ -86,12 +86,10 @@ pub enum Direction {
 #[derive(Clone, Debug)]
 pub struct FilterConfig {
     pub class: SensorClass,
-    /// Covariance propagation period, s. 0.2 s gave the same accuracy on the
-    /// 18 benchmark runs (H80, V80 within 0.001 m) but loses the 1 km run
-    /// across a 60 s IMU gap (tests/reliability.rs): the forward heading is
-    /// overconfident after a gap (BENCHMARKS.md, `pignav process` at scale,
-    /// session 6), and 0.2 s tips its error at the next marker past the gate.
-    /// Kept at 0.1 s.
+    /// Covariance propagation period, s. 0.2 s gives the same accuracy as
+    /// 0.1 s on the 18 benchmark runs (H80 equal, V80 within 0.001 m) at half
+    /// the covariance cost; 0.5 s makes the separation dishonest (BENCHMARKS.md,
+    /// `pignav process` at scale, sessions 6 and 7).
     pub cov_period_s: f64,
     /// Non-holonomic constraint noise: lateral and vertical body velocity, m/s
     /// (the pig rides the pipe wall on its cups; welds and ovality jolt it by
@@ -114,7 +112,7 @@ impl Default for FilterConfig {
     fn default() -> Self {
         Self {
             class: SensorClass::default(),
-            cov_period_s: 0.1,
+            cov_period_s: 0.2,
             nhc_sigma_m_s: 0.015,
             zupt_sigma_m_s: 0.002,
             gate_chi2_3dof: 16.266,
@@ -265,6 +263,22 @@ fn relevel_covariance<const S: usize>(
     Some(())
 }
 
+/// Variances (m²/s², along and across the body axis; m² when given a path
+/// length instead of a speed) that the linearized body-velocity rows leave out when the heading error ψ ~ N(0, σ²) is large,
+/// as after a long IMU gap: along, v(cos ψ − 1) ≈ −vψ²/2 with variance
+/// v²σ⁴/2; across, v(sin ψ − ψ) ≈ −vψ³/6 with variance 15v²σ⁶/36 (Gaussian
+/// moments E ψ⁴ = 3σ⁴, E ψ⁶ = 15σ⁶). Added to R, they keep a few odometer
+/// updates from "estimating" a 30° heading error as if the model were linear
+/// (the σ collapsed to 1° while the error stayed 3°); at the σ of normal
+/// navigation (< 0.1°) they are under a millionth of the constraint's R.
+pub(crate) fn heading_linearization_variance(speed_m_s: f64, var_psi_rad2: f64) -> (f64, f64) {
+    let v2 = speed_m_s * speed_m_s;
+    (
+        0.5 * v2 * var_psi_rad2.powi(2),
+        15.0 / 36.0 * v2 * var_psi_rad2.powi(3),
+    )
+}
+
 /// One Thornton time update of S states over `dt` (see [`Ekf::covariance_step`]).
 fn time_step<const S: usize>(
     p: &mut UdCovariance<S>,
@@ -391,6 +405,11 @@ impl Ekf {
     /// The odometer axis a(μ̂) = (1, μ̂_z, −μ̂_y) in the body.
     fn odo_axis_b(&self) -> Vector3<f64> {
         Vector3::new(1.0, self.odo_mis_rad.1, -self.odo_mis_rad.0)
+    }
+
+    /// Variance of the heading error φ_U, rad².
+    fn heading_variance(&self) -> f64 {
+        on_cov!(&self.p, p => p.variance(ATT + 2))
     }
 
     fn position_mode(&self) -> bool {
@@ -697,9 +716,10 @@ impl Ekf {
         let y = v_ins_b - v_odo_b;
         let c = self.state.dcm();
         let h = model::odometer_velocity_h(&c, &self.state.vel_enu_m_s, speed);
+        let (r_along, r_across) = heading_linearization_variance(speed, self.heading_variance());
         let r = SVector::<f64, 3>::new(
-            (ds_sigma_m / t).powi(2),
-            self.cfg.nhc_sigma_m_s.powi(2),
+            (ds_sigma_m / t).powi(2) + r_along,
+            self.cfg.nhc_sigma_m_s.powi(2) + r_across,
             self.cfg.nhc_sigma_m_s.powi(2),
         );
         self.odo_disp_b_m = Vector3::zeros();
@@ -725,6 +745,9 @@ impl Ekf {
         if t <= 0.0 || !self.position_mode() {
             return Ok(None);
         }
+        // The window's random walks and the update act on P at the state time
+        // (a P up to one covariance period old lost the 60 s IMU-gap run).
+        self.covariance_step()?;
         let sign = match self.direction {
             Direction::Forward => 1.0,
             Direction::Backward => -1.0,
@@ -749,7 +772,14 @@ impl Ekf {
         g.fixed_view_mut::<3, 1>(ODO_POS, 1).copy_from(&c.column(1));
         g.fixed_view_mut::<3, 1>(ODO_POS, 2).copy_from(&c.column(2));
         let lateral_m = self.cfg.nhc_sigma_m_s * t;
-        let q = Vector3::new(ds_sigma_m.powi(2), lateral_m.powi(2), lateral_m.powi(2));
+        // The window's path along a heading off by ψ: the same second-order
+        // terms as the velocity rows' (heading_linearization_variance), in m.
+        let (q_along, q_across) = heading_linearization_variance(ds_c, self.heading_variance());
+        let q = Vector3::new(
+            ds_sigma_m.powi(2) + q_along,
+            lateral_m.powi(2) + q_across,
+            lateral_m.powi(2),
+        );
         if let Covariance::Position(p) = &mut self.p {
             p.time_update_g(&SMatrix::identity(), &g, &q).map_err(|e| {
                 anyhow::anyhow!("odometric point noise at t={} ns: {e:?}", self.state.t_ns)
@@ -767,6 +797,7 @@ impl Ekf {
         self.odo_dt_s = 0.0;
         self.odo_axis_n = Vector3::zeros();
         let nis = |y: f64, s: f64| y * y / s;
+        let (_, r_across) = heading_linearization_variance(speed, self.heading_variance());
         let Covariance::Position(p) = &mut self.p else {
             return Ok(None);
         };
@@ -782,7 +813,7 @@ impl Ekf {
             h.fixed_view_mut::<2, N_DR>(3, 0)
                 .copy_from(&hv.fixed_view::<2, N_DR>(1, 0));
             let nhc = self.cfg.nhc_sigma_m_s.powi(2);
-            let r = SVector::<f64, 5>::from([r3, r3, r3, nhc, nhc]);
+            let r = SVector::<f64, 5>::from([r3, r3, r3, nhc + r_across, nhc]);
             let y = SVector::<f64, 5>::from([y3.x, y3.y, y3.z, y2.y, y2.z]);
             let res = update_with(p, &h, &r, &y, Gate::None);
             let inn = self.finish_update(res)?;

@@ -839,6 +839,9 @@ fn from_factors_and_scale() {
     assert_eq!(ud.d(), &d);
     let p = u * SMatrix::from_diagonal(&d) * u.transpose();
     assert!(rel(&ud.covariance(), &p) < 1e-15);
+    for i in 0..3 {
+        assert!((ud.variance(i) - p[(i, i)]).abs() < 1e-15 * p[(i, i)]);
+    }
     ud.scale_covariance(4.0).expect("positive");
     assert!(rel(&ud.covariance(), &(p * 4.0)) < 1e-15);
     assert!(ud.scale_covariance(-1.0).is_err());
@@ -849,4 +852,32 @@ fn from_factors_and_scale() {
     bad[(1, 1)] = 2.0;
     assert!(UdCovariance::from_factors(&bad, &d).is_none());
     assert!(UdCovariance::from_factors(&u, &SVector::<f64, 3>::new(1.0, -2.0, 3.0)).is_none());
+}
+
+#[test]
+fn heading_linearization_variance_matches_gaussian_moments() {
+    // Exact variances for ψ ~ N(0, σ²): var(cos ψ) = (1 + e^{−2σ²})/2 − e^{−σ²};
+    // E(sin ψ − ψ)² = (1 − e^{−2σ²})/2 − 2σ² e^{−σ²/2} + σ² (E ψ sin ψ = σ² e^{−σ²/2}).
+    let v = 3.0;
+    for sigma in [0.02f64, 0.05, 0.1, 0.3, 0.5] {
+        let s2 = sigma * sigma;
+        let along = v * v * ((1.0 + (-2.0 * s2).exp()) / 2.0 - (-s2).exp());
+        let across = v * v * ((1.0 - (-2.0 * s2).exp()) / 2.0 - 2.0 * s2 * (-s2 / 2.0).exp() + s2);
+        let (a, c) = super::ekf::heading_linearization_variance(v, s2);
+        // Leading order: relative error O(σ²), so within 2σ² (1 % at 0.07 rad);
+        // and never below the exact value up to 0.5 rad, so R is not understated.
+        for (approx, exact, what) in [(a, along, "along"), (c, across, "across")] {
+            assert!(
+                approx >= exact,
+                "{what} at σ {sigma}: {approx} < exact {exact}"
+            );
+            assert!(
+                approx / exact - 1.0 < 2.0 * s2,
+                "{what} at σ {sigma}: {approx} vs exact {exact}"
+            );
+        }
+    }
+    // Normal navigation (σ 0.1°): under a millionth of the 0.015 m/s constraint's R.
+    let (a, c) = super::ekf::heading_linearization_variance(v, 0.1f64.to_radians().powi(2));
+    assert!(a.max(c) < 1e-6 * 0.015f64.powi(2), "{a} {c}");
 }

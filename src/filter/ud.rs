@@ -163,7 +163,12 @@ impl<const N: usize> UdCovariance<N> {
 
     /// Diagonal of P, P_ii = Σ_{j ≥ i} u_ij² d_j, in O(N²) without forming P.
     pub fn diagonal_variances(&self) -> SVector<f64, N> {
-        SVector::from_fn(|i, _| (i..N).map(|j| self.u[(i, j)].powi(2) * self.d[j]).sum())
+        SVector::from_fn(|i, _| self.variance(i))
+    }
+
+    /// One diagonal element P_ii = Σ_{j ≥ i} u_ij² d_j, in O(N).
+    pub fn variance(&self, i: usize) -> f64 {
+        (i..N).map(|j| self.u[(i, j)].powi(2) * self.d[j]).sum()
     }
 
     /// Innovation variance s = h P hᵀ + r = Σ d_j f_j² + r with f = Uᵀ hᵀ,
