@@ -629,50 +629,61 @@ impl Scan {
 pub fn scan(path: &Path) -> anyhow::Result<Scan> {
     let mut r = RecoveringReader::open(path)?;
     while r.next_record()?.is_some() {}
-    if r.damage.is_empty() {
-        // Intact: the file's own summary has the message indexes, so topic
-        // filters skip chunks. It is used only when its chunk index is the
-        // one the scan found (a damaged summary can still parse).
-        let key = |c: &records::ChunkIndex| {
-            (
-                c.chunk_start_offset,
-                c.chunk_length,
-                c.message_start_time,
-                c.message_end_time,
-                c.compression.clone(),
-                c.compressed_size,
-                c.uncompressed_size,
-                c.message_index_offsets
-                    .keys()
-                    .copied()
-                    .collect::<Vec<u16>>(),
-            )
-        };
-        let mut found: Vec<_> = r.chunk_indexes.iter().map(key).collect();
-        found.sort();
-        match read_summary(path) {
-            Ok(summary) => {
-                let mut theirs: Vec<_> = summary.inner.chunk_indexes.iter().map(key).collect();
-                theirs.sort();
-                if theirs == found {
-                    return Ok(Scan {
-                        summary,
-                        damage: vec![],
-                        disorder: r.disorder,
-                        disorder_count: r.disorder_count,
-                        largest_back: r.largest_back,
+    r.finish_scan()
+}
+
+impl RecoveringReader {
+    /// The [`Scan`] of a walk that has read every record: the file's own
+    /// summary when the file is intact and that summary matches the chunks
+    /// found, else the index built from the intact chunks.
+    pub fn finish_scan(mut self) -> anyhow::Result<Scan> {
+        let path = self.path.clone();
+        let path = path.as_path();
+        if self.damage.is_empty() {
+            // Intact: the file's own summary has the message indexes, so topic
+            // filters skip chunks. It is used only when its chunk index is the
+            // one the scan found (a damaged summary can still parse).
+            let key = |c: &records::ChunkIndex| {
+                (
+                    c.chunk_start_offset,
+                    c.chunk_length,
+                    c.message_start_time,
+                    c.message_end_time,
+                    c.compression.clone(),
+                    c.compressed_size,
+                    c.uncompressed_size,
+                    c.message_index_offsets
+                        .keys()
+                        .copied()
+                        .collect::<Vec<u16>>(),
+                )
+            };
+            let mut found: Vec<_> = self.chunk_indexes.iter().map(key).collect();
+            found.sort();
+            match read_summary(path) {
+                Ok(summary) => {
+                    let mut theirs: Vec<_> = summary.inner.chunk_indexes.iter().map(key).collect();
+                    theirs.sort();
+                    if theirs == found {
+                        return Ok(Scan {
+                            summary,
+                            damage: vec![],
+                            disorder: self.disorder,
+                            disorder_count: self.disorder_count,
+                            largest_back: self.largest_back,
+                        });
+                    }
+                    self.damage.push(Damage::NoSummary {
+                        reason: "the summary section does not match the data (damaged)".into(),
                     });
                 }
-                r.damage.push(Damage::NoSummary {
-                    reason: "the summary section does not match the data (damaged)".into(),
-                });
+                Err(e) => self.damage.push(Damage::NoSummary {
+                    reason: format!("the summary section is not usable ({e:#})"),
+                }),
             }
-            Err(e) => r.damage.push(Damage::NoSummary {
-                reason: format!("the summary section is not usable ({e:#})"),
-            }),
         }
+        Ok(self.into_scan())
     }
-    Ok(r.into_scan())
 }
 
 /// What [`recover`] wrote.
@@ -704,13 +715,14 @@ pub fn recover(input: &Path, output: &Path, force: bool) -> anyhow::Result<Recov
 }
 
 /// Like [`super::copy_all`], but over a damaged input: corrupt chunks are
-/// skipped and a truncated file is copied up to its end. Returns the damage.
+/// skipped and a truncated file is copied up to its end. Returns the walk's
+/// [`Scan`] too (the same as [`scan`]'s: the copy reads every record anyway).
 /// Stops with an error once `cancel` is set (the caller gave up on the output).
 pub fn copy_recovering(
     input: &Path,
     out: &mut super::McapWriter,
     cancel: &std::sync::atomic::AtomicBool,
-) -> anyhow::Result<(super::CopyStats, Vec<Damage>)> {
+) -> anyhow::Result<(super::CopyStats, Scan)> {
     let mut reader = RecoveringReader::open(input)?;
     let mut stats = super::CopyStats::default();
     let src = input.display().to_string();
@@ -720,7 +732,7 @@ pub fn copy_recovering(
         }
         stats.copy_record(out, rec, &src)?;
     }
-    Ok((stats, reader.damage))
+    Ok((stats, reader.finish_scan()?))
 }
 
 /// The first metadata record named `name`, from a scan's index.

@@ -1268,14 +1268,62 @@ pub fn process(
         bail!("{} exists; pass --force to replace it", output.display());
     }
     let survey = Survey::read_path(survey_path)?;
+    // An intact file's own summary is used from the start, unchecked: the
+    // copy's walk checks every chunk meanwhile (as the index scan does), so
+    // the scan's 4 s per 100 km leave the critical path. When that walk finds
+    // damage, or the run fails and a scan then finds damage, the file's
+    // summary did not describe its data: the run is made again on the scan's
+    // index, which reports the damage. A file without a readable summary is
+    // scanned first.
+    if let Some(index) = file_summary_index(input) {
+        match process_once(input, survey_path, &survey, &output, opts, Some(index)) {
+            Ok(Attempt::Done(s)) => return Ok(*s),
+            Ok(Attempt::Rescan) => {}
+            Err(e)
+                if crate::interrupt::pending()
+                    || !crate::io::scan(input).is_ok_and(|s| !s.damage.is_empty()) =>
+            {
+                return Err(e);
+            }
+            Err(_) => {}
+        }
+    }
+    match process_once(input, survey_path, &survey, &output, opts, None)? {
+        Attempt::Done(s) => Ok(*s),
+        Attempt::Rescan => bail!("{}: the index scan did not settle", input.display()),
+    }
+}
+
+/// One try of [`process`]: finished, or to be made again on the scan's index.
+enum Attempt {
+    Done(Box<ProcessSummary>),
+    Rescan,
+}
+
+/// [`process`] on `unchecked`, the input's own summary (the copy's walk
+/// checks the chunks meanwhile; damage it finds asks for a rescan), or on
+/// the index of a scan made first.
+fn process_once(
+    input: &Path,
+    survey_path: &Path,
+    survey: &Survey,
+    output: &Path,
+    opts: &ProcessOptions,
+    unchecked: Option<InputIndex>,
+) -> Result<Attempt> {
+    let output = output.to_path_buf();
     // The copy of every input record into the output (decompression and
-    // recompression: a core's work) needs nothing from the index scan or
-    // the filters, so it starts first and runs beside the scan and passes 1
-    // and 2; the /nav/* topics follow it in pass 3. The writer's calls, and
-    // so the output bytes, are in the same order. Any early return below
+    // recompression: a core's work) needs nothing from the filters, so it
+    // starts first and runs beside the index scan (if any) and passes 1 and
+    // 2; the /nav/* topics follow it in pass 3. The writer's calls, and so
+    // the output bytes, are in the same order. Any early return below
     // cancels it and removes its temporary file.
     let mut copy = CopyThread::start(input, &output)?;
-    let mut index = read_input_index(input, opts.quiet)?;
+    let check_by_copy = unchecked.is_some();
+    let mut index = match unchecked {
+        Some(i) => i,
+        None => read_input_index(input, opts.quiet)?,
+    };
     index.correction = opts.calibration.as_ref().map(|(_, c)| c.correction());
     if opts.aiding == Aiding::Full
         && index
@@ -1371,7 +1419,7 @@ pub fn process(
                     motion: (!has_odometer).then(Box::default),
                     recent: VecDeque::new(),
                     launch_start,
-                    at: LaunchPoint::of_survey(&survey, &launch_start, &launch_end),
+                    at: LaunchPoint::of_survey(survey, &launch_start, &launch_end),
                 }),
                 cfg: cfg.clone(),
                 aiding: opts.aiding,
@@ -1429,7 +1477,7 @@ pub fn process(
                         };
                         Ok(crate::markers::check::check_markers(
                             &passes,
-                            &survey,
+                            survey,
                             &launch_start,
                             departed_ns,
                             &cfg,
@@ -1495,8 +1543,20 @@ pub fn process(
             copy.cancel();
         }
         let copied = copy.join();
-        if let Ok((_, busy_s)) = &copied {
+        if let Ok((_, busy_s, _)) = &copied {
             timed("copy", "copy input records", *busy_s);
+        }
+        // On the file's own summary, the copy's walk is the check of every
+        // chunk (see [`process`]); its warnings (messages out of time order)
+        // come first, where the scan's would.
+        let mut scanned_events = Vec::new();
+        if let (true, Ok((_, _, scan))) = (check_by_copy, &copied) {
+            if !scan.damage.is_empty() {
+                return Ok(Attempt::Rescan);
+            }
+            if navigated.is_ok() {
+                scanned_events = scan_events(input, scan, opts.quiet)?;
+            }
         }
         let (fwd_spill, alignment, mut fwd_done, merged, bwd_done, checker) = navigated?;
         let notes = input_notes
@@ -1511,13 +1571,14 @@ pub fn process(
                 notes[0].1
             );
         }
-        let mut input_events = index.events.clone();
+        let mut input_events = scanned_events;
+        input_events.extend(index.events.iter().cloned());
         input_events.extend(
             notes
                 .into_iter()
                 .map(|(t, text)| Event::warn(t, format!("{}: {text}", input.display()))),
         );
-        let (writer, _) = copied?;
+        let (writer, _, _) = copied?;
         // check-markers (the odometer against the survey, independent of the
         // filters) on the record the forward pass made: the "suspicious"
         // part of each marker's verdict.
@@ -1548,7 +1609,7 @@ pub fn process(
             &input_events,
             &output,
             opts,
-            &survey,
+            survey,
             &alignment,
             &fwd_spill,
             merged.as_ref(),
@@ -1563,7 +1624,7 @@ pub fn process(
             t0.elapsed().as_secs_f64(),
         );
         done.timing = timing.lock().map(|v| v.clone()).unwrap_or_default();
-        Ok(done)
+        Ok(Attempt::Done(Box::new(done)))
     })
 }
 
@@ -1604,9 +1665,13 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
 /// file.
 struct CopyThread {
     cancel: Arc<AtomicBool>,
-    handle: Option<std::thread::JoinHandle<Result<(McapWriter, f64)>>>,
+    handle: Option<std::thread::JoinHandle<Result<Copied>>>,
     input: PathBuf,
 }
+
+/// What the copy thread leaves: the writer with every input record, its
+/// busy seconds, and its walk's scan of the input.
+type Copied = (McapWriter, f64, crate::io::Scan);
 
 impl CopyThread {
     fn start(input: &Path, output: &Path) -> Result<Self> {
@@ -1618,7 +1683,7 @@ impl CopyThread {
         );
         let handle = std::thread::Builder::new()
             .name("pignav-copy".into())
-            .spawn(move || -> Result<(McapWriter, f64)> {
+            .spawn(move || -> Result<Copied> {
                 let t0 = Instant::now();
                 let mut w = McapWriter::create_with(
                     &dst,
@@ -1627,8 +1692,8 @@ impl CopyThread {
                         ..WriterOptions::default()
                     },
                 )?;
-                crate::io::copy_recovering(&src, &mut w, &flag)?;
-                Ok((w, t0.elapsed().as_secs_f64()))
+                let (_, scan) = crate::io::copy_recovering(&src, &mut w, &flag)?;
+                Ok((w, t0.elapsed().as_secs_f64(), scan))
             })
             .context("cannot start the copy thread")?;
         Ok(Self {
@@ -1642,8 +1707,9 @@ impl CopyThread {
         self.cancel.store(true, Ordering::Relaxed);
     }
 
-    /// The writer with every input record copied, and the copy's busy seconds.
-    fn join(&mut self) -> Result<(McapWriter, f64)> {
+    /// The writer with every input record copied, the copy's busy seconds
+    /// and its scan of the input.
+    fn join(&mut self) -> Result<Copied> {
         let handle = self.handle.take().context("the copy was already joined")?;
         handle
             .join()
@@ -1666,6 +1732,35 @@ impl Drop for CopyThread {
 /// bytes and times.
 fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
     let scan = crate::io::scan(input)?;
+    let events = scan_events(input, &scan, quiet)?;
+    let summary = scan.summary;
+    let meta = crate::io::scan::metadata_of(input, &summary, "pignav.run")?.unwrap_or_default();
+    let check = CheckConfig::from_run_metadata(&meta);
+    Ok(InputIndex {
+        summary,
+        events,
+        check,
+        correction: None,
+    })
+}
+
+/// The input's own summary, unchecked, when it reads: `process` starts on it
+/// while the copy's walk checks every chunk (see [`process`]). None for a
+/// file without a readable summary (then the scan comes first).
+fn file_summary_index(input: &Path) -> Option<InputIndex> {
+    let summary = crate::io::read_summary(input).ok()?;
+    let meta = crate::io::scan::metadata_of(input, &summary, "pignav.run").ok()?;
+    Some(InputIndex {
+        summary,
+        events: Vec::new(),
+        check: CheckConfig::from_run_metadata(&meta.unwrap_or_default()),
+        correction: None,
+    })
+}
+
+/// The warning events of a scan (damage, messages out of time order), each
+/// damage also a line on stderr; a clock jump back is an error.
+fn scan_events(input: &Path, scan: &crate::io::Scan, quiet: bool) -> Result<Vec<Event>> {
     let mut events = Vec::new();
     for d in &scan.damage {
         let text = d.describe(input);
@@ -1714,15 +1809,7 @@ fn read_input_index(input: &Path, quiet: bool) -> Result<InputIndex> {
             ),
         ));
     }
-    let summary = scan.summary;
-    let meta = crate::io::scan::metadata_of(input, &summary, "pignav.run")?.unwrap_or_default();
-    let check = CheckConfig::from_run_metadata(&meta);
-    Ok(InputIndex {
-        summary,
-        events,
-        check,
-        correction: None,
-    })
+    Ok(events)
 }
 
 /// A larger step back in time on a sensor topic, in file order, is a clock jump.
@@ -2554,4 +2641,40 @@ fn cross_validation(
 
 fn survey_path_name(_input: &Path, survey: &Survey) -> String {
     format!("{} points", survey.markers.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_file_summary_and_the_scan_first_give_the_same_output() {
+        // The fixture is intact, so the copy's walk confirms its own summary:
+        // starting on it (the default) must write exactly what a run on the
+        // index of a scan made first writes, and ask for no rescan.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/demo");
+        let (input, survey_path) = (dir.join("run.mcap"), dir.join("markers.csv"));
+        let survey = Survey::read_path(&survey_path).unwrap();
+        let opts = ProcessOptions {
+            quiet: true,
+            ..ProcessOptions::default()
+        };
+        let tmp = tempfile::tempdir().unwrap();
+        let mut outputs = Vec::new();
+        for (name, index) in [("own", file_summary_index(&input)), ("scanned", None)] {
+            assert_eq!(
+                index.is_some(),
+                name == "own",
+                "the fixture's summary reads"
+            );
+            let out = tmp.path().join(format!("{name}.mcap"));
+            let done = process_once(&input, &survey_path, &survey, &out, &opts, index).unwrap();
+            assert!(
+                matches!(done, Attempt::Done(_)),
+                "{name}: asked for a rescan"
+            );
+            outputs.push(std::fs::read(&out).unwrap());
+        }
+        assert!(outputs[0] == outputs[1], "the two outputs differ");
+    }
 }
