@@ -264,10 +264,11 @@ fn relevel_covariance<const S: usize>(
 }
 
 /// Variances (m²/s², along and across the body axis; m² when given a path
-/// length instead of a speed) that the linearized body-velocity rows leave out when the heading error ψ ~ N(0, σ²) is large,
-/// as after a long IMU gap: along, v(cos ψ − 1) ≈ −vψ²/2 with variance
-/// v²σ⁴/2; across, v(sin ψ − ψ) ≈ −vψ³/6 with variance 15v²σ⁶/36 (Gaussian
-/// moments E ψ⁴ = 3σ⁴, E ψ⁶ = 15σ⁶). Added to R, they keep a few odometer
+/// length instead of a speed) that the linearized body-velocity rows leave
+/// out when the heading error ψ ~ N(0, σ²) is large, as after a long IMU
+/// gap: along, v(cos ψ − 1) ≈ −vψ²/2 with variance v²σ⁴/2; across,
+/// v(sin ψ − ψ) ≈ −vψ³/6 with variance 15v²σ⁶/36 (Gaussian moments
+/// E ψ⁴ = 3σ⁴, E ψ⁶ = 15σ⁶). Added to R, they keep a few odometer
 /// updates from "estimating" a 30° heading error as if the model were linear
 /// (the σ collapsed to 1° while the error stayed 3°); at the σ of normal
 /// navigation (< 0.1°) they are under a millionth of the constraint's R.
