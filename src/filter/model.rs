@@ -261,7 +261,7 @@ pub fn initial_variances(
 /// Initial variances of the backward filter, which starts from the forward
 /// end state with "no prior information" on the navigation errors (mission
 /// brief): 10 m, 0.1 m/s, 0.1 deg of tilt and 1 deg of heading; the
-/// sensor errors start from the class (their estimates from the forward end).
+/// sensor errors start from zero with the class's variances.
 pub fn backward_initial_variances(class: &SensorClass) -> StateVec {
     initial_variances(
         class,

@@ -1491,7 +1491,12 @@ fn process_once(
             });
 
             // Pass 2: the backward filter from the forward end state with "no prior
-            // information" on the navigation errors, merged with the forward solution.
+            // information" (mission brief), merged with the forward solution. Its
+            // sensor-error estimates start from zero with the class's σ, not from
+            // the forward filter's: the merge takes the two passes' errors as
+            // independent, and the forward's estimates carried over made them
+            // correlated (separation mean squares E/N 0.63/0.81 instead of
+            // 0.76/0.91 on the 18 benchmark runs; BENCHMARKS.md, session 7).
             let (merged, bwd_done) = if opts.aiding == Aiding::None {
                 (None, None)
             } else {
@@ -1499,10 +1504,6 @@ fn process_once(
                 let f = &fwd_done.ekf;
                 let mut ekf = Ekf::new(f.state, &pb, Direction::Backward, cfg.clone())
                     .context("backward initial covariance is not positive definite")?;
-                ekf.gyro_bias_rad_s = f.gyro_bias_rad_s + f.gyro_gm_rad_s;
-                ekf.accel_bias_m_s2 = f.accel_bias_m_s2 + f.accel_gm_m_s2;
-                ekf.odo_scale = f.odo_scale;
-                ekf.odo_mis_rad = f.odo_mis_rad;
                 ekf.distance_m = fwd_done.ekf.distance_m;
                 let mut runner = Box::new(Runner::new(
                     ekf,
