@@ -775,7 +775,8 @@ impl Ekf {
         let lateral_m = self.cfg.nhc_sigma_m_s * t;
         // The window's path along a heading off by ψ: the same second-order
         // terms as the velocity rows' (heading_linearization_variance), in m.
-        let (q_along, q_across) = heading_linearization_variance(ds_c, self.heading_variance());
+        let var_psi = self.heading_variance();
+        let (q_along, q_across) = heading_linearization_variance(ds_c, var_psi);
         let q = Vector3::new(
             ds_sigma_m.powi(2) + q_along,
             lateral_m.powi(2) + q_across,
@@ -798,7 +799,7 @@ impl Ekf {
         self.odo_dt_s = 0.0;
         self.odo_axis_n = Vector3::zeros();
         let nis = |y: f64, s: f64| y * y / s;
-        let (_, r_across) = heading_linearization_variance(speed, self.heading_variance());
+        let (_, r_across) = heading_linearization_variance(speed, var_psi);
         let Covariance::Position(p) = &mut self.p else {
             return Ok(None);
         };

@@ -637,8 +637,6 @@ impl RecoveringReader {
     /// summary when the file is intact and that summary matches the chunks
     /// found, else the index built from the intact chunks.
     pub fn finish_scan(mut self) -> anyhow::Result<Scan> {
-        let path = self.path.clone();
-        let path = path.as_path();
         if self.damage.is_empty() {
             // Intact: the file's own summary has the message indexes, so topic
             // filters skip chunks. It is used only when its chunk index is the
@@ -660,7 +658,7 @@ impl RecoveringReader {
             };
             let mut found: Vec<_> = self.chunk_indexes.iter().map(key).collect();
             found.sort();
-            match read_summary(path) {
+            match read_summary(&self.path) {
                 Ok(summary) => {
                     let mut theirs: Vec<_> = summary.inner.chunk_indexes.iter().map(key).collect();
                     theirs.sort();

@@ -4,7 +4,7 @@
 //! pass 1  read /imu /odometer /marker_pass ──► align + forward filter ──► spill F
 //! pass 2  read the same in reverse time   ──► backward filter, merge with F (read in reverse) ──► spill M
 //! pass 3  M read in time order ──► /nav/* topics ──► OUT.mcap
-//! copy    every input record ──► OUT.mcap (its own thread, from the start: beside the index scan and passes 1 and 2)
+//! copy    every input record ──► OUT.mcap (its own thread, from the start: beside passes 1 and 2, and the index scan if any; its walk checks every chunk)
 //! ```
 //! Memory does not grow with the run: the inputs stream by chunk, the forward
 //! solution waits on disk for the backward pass, the merged solution for the
@@ -1311,14 +1311,13 @@ fn process_once(
     opts: &ProcessOptions,
     unchecked: Option<InputIndex>,
 ) -> Result<Attempt> {
-    let output = output.to_path_buf();
     // The copy of every input record into the output (decompression and
     // recompression: a core's work) needs nothing from the filters, so it
     // starts first and runs beside the index scan (if any) and passes 1 and
     // 2; the /nav/* topics follow it in pass 3. The writer's calls, and so
     // the output bytes, are in the same order. Any early return below
     // cancels it and removes its temporary file.
-    let mut copy = CopyThread::start(input, &output)?;
+    let mut copy = CopyThread::start(input, output)?;
     let check_by_copy = unchecked.is_some();
     let mut index = match unchecked {
         Some(i) => i,
@@ -1608,7 +1607,7 @@ fn process_once(
             input,
             summary,
             &input_events,
-            &output,
+            output,
             opts,
             survey,
             &alignment,
