@@ -49,6 +49,36 @@ pub fn copy_all_with(
 }
 
 impl CopyStats {
+    /// Writes one item of a [`super::RecoveringReader`] walk into `out`: a
+    /// record as [`CopyStats::copy_record`] does, a compressed chunk as it
+    /// is (its channels keep their ids).
+    pub fn copy_item(
+        &mut self,
+        out: &mut McapWriter,
+        item: super::scan::Item,
+        source: &str,
+    ) -> anyhow::Result<()> {
+        match item {
+            super::scan::Item::Record(r) => self.copy_record(out, r, source),
+            super::scan::Item::Chunk { defs, chunk } => {
+                out.copy_chunk(&defs, &chunk)
+                    .with_context(|| format!("{source}: copying a chunk"))?;
+                for d in &defs {
+                    match d {
+                        Record::Schema(_) => self.schemas += 1,
+                        Record::Channel(ch) => {
+                            self.channel_map.insert(ch.id, ChannelId(ch.id));
+                            self.channels += 1;
+                        }
+                        _ => {}
+                    }
+                }
+                self.messages += chunk.entries.len() as u64;
+                Ok(())
+            }
+        }
+    }
+
     /// Writes one record of `source` into `out` unchanged: schemas and
     /// channels are registered (channel ids mapped through `channel_map`),
     /// messages, metadata and attachments copied byte for byte.

@@ -7,9 +7,11 @@
 //! time filters) seeks to the chunks it needs; the summary ([`read_summary`])
 //! is read from the footer backwards.
 //!
-//! The writer ([`McapWriter`]) writes zstd chunks with message indexes,
-//! statistics, summary offsets and CRCs into a temporary file beside the
-//! output and renames it into place only in [`McapWriter::finish`]. The same
+//! The writer ([`McapWriter`], over our own record layer [`sink`]) writes
+//! zstd chunks with message indexes, statistics, summary offsets and CRCs
+//! into a temporary file beside the output and renames it into place only in
+//! [`McapWriter::finish`]; it can also copy an input's compressed chunk as it
+//! is ([`McapWriter::copy_chunk`], what [`copy_recovering`] does). The same
 //! sequence of writes always gives a byte-identical file.
 //!
 //! [`copy_all`] / [`copy_all_with`] stream every channel, schema, metadata
@@ -18,6 +20,7 @@
 pub mod copy;
 pub mod reader;
 pub mod scan;
+pub mod sink;
 pub mod spill;
 pub mod writer;
 

@@ -134,8 +134,37 @@ impl StreamState {
         self.schemas.values()
     }
 
+    pub(crate) fn channel(&self, id: u16) -> Option<Arc<ChannelInfo>> {
+        self.channels.get(&id).cloned()
+    }
+
     pub(crate) fn channels(&self) -> impl Iterator<Item = &Arc<ChannelInfo>> {
         self.channels.values()
+    }
+
+    /// The channel of a message at `log_time_ns`, which must be defined
+    /// before it; counts the message for progress reports.
+    pub(crate) fn message_channel(
+        &mut self,
+        channel_id: u16,
+        log_time_ns: u64,
+    ) -> anyhow::Result<Arc<ChannelInfo>> {
+        let channel = self.channels.get(&channel_id).cloned().ok_or_else(|| {
+            anyhow!(
+                "message at t={log_time_ns} ns refers to channel id {channel_id}, which is not defined before it"
+            )
+        })?;
+        self.progress.messages += 1;
+        match &mut self.progress.last {
+            Some((topic, t)) => {
+                if *topic != channel.topic {
+                    topic.clone_from(&channel.topic);
+                }
+                *t = log_time_ns;
+            }
+            None => self.progress.last = Some((channel.topic.clone(), log_time_ns)),
+        }
+        Ok(channel)
     }
 
     pub(crate) fn handle(&mut self, opcode: u8, data: &[u8]) -> anyhow::Result<Option<Record>> {
@@ -213,23 +242,7 @@ impl StreamState {
                 else {
                     bail!("message record did not parse as a message");
                 };
-                let channel = self.channels.get(&header.channel_id).cloned().ok_or_else(|| {
-                    anyhow!(
-                        "message at t={} ns refers to channel id {}, which is not defined before it",
-                        header.log_time,
-                        header.channel_id
-                    )
-                })?;
-                self.progress.messages += 1;
-                match &mut self.progress.last {
-                    Some((topic, t)) => {
-                        if *topic != channel.topic {
-                            topic.clone_from(&channel.topic);
-                        }
-                        *t = header.log_time;
-                    }
-                    None => self.progress.last = Some((channel.topic.clone(), header.log_time)),
-                }
+                let channel = self.message_channel(header.channel_id, header.log_time)?;
                 Ok(Some(Record::Message(RawMessage {
                     channel,
                     sequence: header.sequence,

@@ -26,7 +26,8 @@ use mcap::records::{self, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::reader::{RECORD_LENGTH_LIMIT, StreamState, open_file, read_summary};
-use super::{Record, Summary};
+use super::sink::{ChunkEntry, RawChunk};
+use super::{ChannelInfo, Record, Summary};
 
 /// One damaged place in a file.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -115,8 +116,10 @@ pub struct RecoveringReader {
     /// Offset of the next top-level record.
     pos: u64,
     state: StreamState,
-    /// Records of the chunk being yielded (at most one chunk's worth).
-    pending: VecDeque<Record>,
+    /// Items of the chunk being yielded (at most one chunk's worth).
+    pending: VecDeque<Item>,
+    /// Compressed chunks are yielded whole ([`Item::Chunk`]).
+    raw_chunks: bool,
     body: Vec<u8>,
     damage: Vec<Damage>,
     chunk_indexes: Vec<records::ChunkIndex>,
@@ -132,6 +135,37 @@ pub struct RecoveringReader {
     largest_back: BTreeMap<String, Disorder>,
     data_end: bool,
     done: bool,
+}
+
+/// What [`RecoveringReader::walk_chunk`] found in a chunk.
+#[derive(Default)]
+struct ChunkWalk {
+    /// Why the chunk is unusable, if it is.
+    failure: Option<String>,
+    /// Its decoded records (with `raw`, only schemas and channels).
+    records: Vec<Record>,
+    /// With `raw`: its messages.
+    entries: Vec<ChunkEntry>,
+    /// The channels with messages in it: what the summary's message index
+    /// offsets are keyed by (indexed reading filters chunks by topic on
+    /// these keys; it does not use the offsets).
+    channels: BTreeMap<u16, u64>,
+    /// Records other than schemas, channels and messages (not expected in
+    /// a chunk).
+    other_records: bool,
+}
+
+/// What [`RecoveringReader::next_item`] yields.
+#[derive(Clone, Debug)]
+pub enum Item {
+    Record(Record),
+    /// An intact compressed chunk, to copy as it is: the schemas and
+    /// channels first defined in it, then the chunk (its messages are
+    /// checked and counted like yielded records, not decoded).
+    Chunk {
+        defs: Vec<Record>,
+        chunk: RawChunk,
+    },
 }
 
 /// A message whose log time is before one that precedes it in the file (on
@@ -182,6 +216,7 @@ impl RecoveringReader {
             pos: 8,
             state: StreamState::default(),
             pending: VecDeque::new(),
+            raw_chunks: false,
             body: Vec::new(),
             damage: Vec::new(),
             chunk_indexes: Vec::new(),
@@ -208,14 +243,50 @@ impl RecoveringReader {
         &self.damage
     }
 
+    /// Yields compressed chunks whole from [`RecoveringReader::next_item`]
+    /// (checked, not decoded into messages), for a copy that keeps them as
+    /// they are. [`RecoveringReader::next_record`] then errors on one.
+    pub fn with_raw_chunks(mut self) -> Self {
+        self.raw_chunks = true;
+        self
+    }
+
     /// The next record of the data section, `None` at its end (or where a
     /// truncated file ends). Errors only on I/O failure or an interrupt.
     pub fn next_record(&mut self) -> anyhow::Result<Option<Record>> {
+        match self.next_item()? {
+            None => Ok(None),
+            Some(Item::Record(r)) => Ok(Some(r)),
+            Some(Item::Chunk { .. }) => bail!(
+                "{}: a whole chunk was read where records were asked for",
+                self.path.display()
+            ),
+        }
+    }
+
+    /// The next record or (with [`RecoveringReader::with_raw_chunks`])
+    /// intact compressed chunk, `None` at the end of the data.
+    pub fn next_item(&mut self) -> anyhow::Result<Option<Item>> {
         loop {
             crate::interrupt::check()?;
-            if let Some(r) = self.pending.pop_front() {
-                self.count(&r);
-                return Ok(Some(r));
+            if let Some(item) = self.pending.pop_front() {
+                match &item {
+                    Item::Record(Record::Message(m)) => {
+                        let ch = Arc::clone(&m.channel);
+                        self.count_message(&ch, m.log_time_ns);
+                    }
+                    Item::Record(Record::Attachment { .. }) => self.attachments += 1,
+                    Item::Record(_) => {}
+                    Item::Chunk { chunk, .. } => {
+                        for e in &chunk.entries {
+                            // The walk checked every message's channel.
+                            if let Some(ch) = self.state.channel(e.channel_id) {
+                                self.count_message(&ch, e.log_time_ns);
+                            }
+                        }
+                    }
+                }
+                return Ok(Some(item));
             }
             if self.done {
                 return Ok(None);
@@ -224,45 +295,34 @@ impl RecoveringReader {
         }
     }
 
-    fn count(&mut self, r: &Record) {
-        match r {
-            Record::Message(m) => {
-                self.message_count += 1;
-                *self.channel_counts.entry(m.channel.id).or_insert(0) += 1;
-                let t = m.log_time_ns;
-                let last = self.last_time.entry(m.channel.id).or_insert(t);
-                if t < *last {
-                    self.disorder_count += 1;
-                    let d = Disorder {
-                        topic: m.channel.topic.clone(),
-                        log_time_ns: t,
-                        after_ns: *last,
-                    };
-                    let back = *last - t;
-                    match self.largest_back.get(&m.channel.topic) {
-                        Some(b) if b.after_ns - b.log_time_ns >= back => {}
-                        _ => {
-                            self.largest_back.insert(m.channel.topic.clone(), d);
-                        }
-                    }
-                    if self.disorder.len() < DISORDER_LISTED {
-                        self.disorder.push(Disorder {
-                            topic: m.channel.topic.clone(),
-                            log_time_ns: t,
-                            after_ns: *last,
-                        });
-                    }
-                } else {
-                    *last = t;
+    fn count_message(&mut self, channel: &ChannelInfo, t: u64) {
+        self.message_count += 1;
+        *self.channel_counts.entry(channel.id).or_insert(0) += 1;
+        let last = self.last_time.entry(channel.id).or_insert(t);
+        if t < *last {
+            self.disorder_count += 1;
+            let d = Disorder {
+                topic: channel.topic.clone(),
+                log_time_ns: t,
+                after_ns: *last,
+            };
+            let back = *last - t;
+            match self.largest_back.get(&channel.topic) {
+                Some(b) if b.after_ns - b.log_time_ns >= back => {}
+                _ => {
+                    self.largest_back.insert(channel.topic.clone(), d.clone());
                 }
-                self.time_range = Some(match self.time_range {
-                    None => (t, t),
-                    Some((a, b)) => (a.min(t), b.max(t)),
-                });
             }
-            Record::Attachment { .. } => self.attachments += 1,
-            _ => {}
+            if self.disorder.len() < DISORDER_LISTED {
+                self.disorder.push(d);
+            }
+        } else {
+            *last = t;
         }
+        self.time_range = Some(match self.time_range {
+            None => (t, t),
+            Some((a, b)) => (a.min(t), b.max(t)),
+        });
     }
 
     fn truncated(&mut self, reason: String) {
@@ -379,7 +439,7 @@ impl RecoveringReader {
                                     name: name.clone(),
                                 });
                             }
-                            self.pending.push_back(rec);
+                            self.pending.push_back(Item::Record(rec));
                         }
                         Ok(_) => {}
                         Err(e) => self.skip_record(record_start, len, opcode, &e),
@@ -390,7 +450,7 @@ impl RecoveringReader {
                 let r = self.state.handle(opcode, &body);
                 self.body = body;
                 match r {
-                    Ok(Some(rec)) => self.pending.push_back(rec),
+                    Ok(Some(rec)) => self.pending.push_back(Item::Record(rec)),
                     Ok(None) => {}
                     Err(e) => self.skip_record(record_start, len, opcode, &e),
                 }
@@ -443,72 +503,25 @@ impl RecoveringReader {
             });
             return Ok(());
         }
-        let mut reader = LinearReader::new_with_options(
-            LinearReaderOptions::default()
-                .with_skip_start_magic(true)
-                .with_skip_end_magic(true)
-                .with_prevalidate_chunk_crcs(true)
-                .with_record_length_limit(RECORD_LENGTH_LIMIT),
-        );
-        // The whole record: opcode, length, body.
-        let mut fed = 0usize;
-        let total = 9 + self.body.len();
-        let mut records = Vec::new();
         // Schemas and channels of a chunk that turns out corrupt must not stay.
-        let saved = self.state.snapshot();
-        let mut inner_len = 0u64;
-        // The channels with messages in the chunk: what the summary's
-        // message index offsets are keyed by (indexed reading filters
-        // chunks by topic on these keys; it does not use the offsets).
-        let mut channels: BTreeMap<u16, u64> = BTreeMap::new();
-        let failure: Option<String> = loop {
-            let Some(event) = reader.next_event() else {
-                if inner_len != header.uncompressed_size {
-                    break Some(format!(
-                        "it holds {inner_len} bytes of records, its header says {}",
-                        header.uncompressed_size
-                    ));
-                }
-                break None;
-            };
-            match event {
-                Ok(LinearReadEvent::ReadRequest(n)) => {
-                    let n = n.min(total - fed);
-                    let buf = reader.insert(n);
-                    for (i, b) in buf.iter_mut().enumerate() {
-                        let k = fed + i;
-                        *b = if k == 0 {
-                            op::CHUNK
-                        } else if k < 9 {
-                            (len.to_le_bytes())[k - 1]
-                        } else {
-                            self.body[k - 9]
-                        };
-                    }
-                    reader.notify_read(n);
-                    fed += n;
-                }
-                Ok(LinearReadEvent::Record { opcode, data }) => {
-                    inner_len += 9 + data.len() as u64;
-                    match self.state.handle(opcode, data) {
-                        Ok(Some(r)) => {
-                            if let Record::Message(m) = &r {
-                                channels.insert(m.channel.id, 0);
-                            }
-                            records.push(r)
-                        }
-                        Ok(None) => {}
-                        Err(e) => break Some(format!("a record in it is malformed: {e:#}")),
-                    }
-                }
-                Err(mcap::McapError::BadChunkCrc { saved, calculated }) => {
-                    break Some(format!(
-                        "CRC mismatch (stored {saved:#010x}, computed {calculated:#010x})"
-                    ));
-                }
-                Err(e) => break Some(format!("{e}")),
-            }
-        };
+        let mut saved = self.state.snapshot();
+        let mut raw = self.raw_chunks && !header.compression.is_empty();
+        let mut walk = self.walk_chunk(len, header.uncompressed_size, raw);
+        if raw && walk.failure.is_none() && walk.other_records {
+            raw = false;
+            // Records that do not belong in a chunk (metadata, attachments)
+            // would be copied but not indexed: decode this one instead.
+            self.state.restore(saved);
+            saved = self.state.snapshot();
+            walk = self.walk_chunk(len, header.uncompressed_size, false);
+        }
+        let ChunkWalk {
+            failure,
+            records,
+            entries,
+            channels,
+            ..
+        } = walk;
         match failure {
             Some(reason) => {
                 self.state.restore(saved);
@@ -533,10 +546,120 @@ impl RecoveringReader {
                     compressed_size: (9 + len).saturating_sub(data_offset),
                     uncompressed_size: header.uncompressed_size,
                 });
-                self.pending.extend(records);
+                if raw {
+                    self.pending.push_back(Item::Chunk {
+                        defs: records,
+                        chunk: RawChunk {
+                            body: std::mem::take(&mut self.body),
+                            compression: header.compression,
+                            compressed_size: header.compressed_size,
+                            uncompressed_size: header.uncompressed_size,
+                            entries,
+                        },
+                    });
+                } else {
+                    self.pending.extend(records.into_iter().map(Item::Record));
+                }
             }
         }
         Ok(())
+    }
+
+    /// Decompresses, checks and parses the chunk record in `self.body`
+    /// (`len` bytes). With `raw`, messages are checked and indexed, not
+    /// decoded.
+    fn walk_chunk(&mut self, len: u64, uncompressed_size: u64, raw: bool) -> ChunkWalk {
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_skip_start_magic(true)
+                .with_skip_end_magic(true)
+                .with_prevalidate_chunk_crcs(true)
+                .with_record_length_limit(RECORD_LENGTH_LIMIT),
+        );
+        // The whole record: opcode, length, body.
+        let mut fed = 0usize;
+        let total = 9 + self.body.len();
+        let mut walk = ChunkWalk::default();
+        let mut inner_len = 0u64;
+        walk.failure = loop {
+            let Some(event) = reader.next_event() else {
+                if inner_len != uncompressed_size {
+                    break Some(format!(
+                        "it holds {inner_len} bytes of records, its header says {uncompressed_size}"
+                    ));
+                }
+                break None;
+            };
+            match event {
+                Ok(LinearReadEvent::ReadRequest(n)) => {
+                    let n = n.min(total - fed);
+                    let buf = reader.insert(n);
+                    // The record's bytes [fed, fed + n): its 9-byte opcode and
+                    // length, then the body.
+                    let mut head = [0u8; 9];
+                    head[0] = op::CHUNK;
+                    head[1..].copy_from_slice(&len.to_le_bytes());
+                    let from_head = 9usize.saturating_sub(fed).min(n);
+                    if from_head > 0 {
+                        buf[..from_head].copy_from_slice(&head[fed..fed + from_head]);
+                    }
+                    if n > from_head {
+                        let at = fed + from_head - 9;
+                        buf[from_head..].copy_from_slice(&self.body[at..at + n - from_head]);
+                    }
+                    reader.notify_read(n);
+                    fed += n;
+                }
+                Ok(LinearReadEvent::Record { opcode, data }) => {
+                    let offset = inner_len;
+                    inner_len += 9 + data.len() as u64;
+                    if raw && opcode == op::MESSAGE {
+                        // Message: channel id u16, sequence u32, log time u64,
+                        // publish time u64, data (MCAP spec).
+                        if data.len() < 22 {
+                            break Some(
+                                "a record in it is malformed: a message shorter than its header"
+                                    .into(),
+                            );
+                        }
+                        let channel_id = u16::from_le_bytes([data[0], data[1]]);
+                        let mut t = [0u8; 8];
+                        t.copy_from_slice(&data[6..14]);
+                        let log_time_ns = u64::from_le_bytes(t);
+                        if let Err(e) = self.state.message_channel(channel_id, log_time_ns) {
+                            break Some(format!("a record in it is malformed: {e:#}"));
+                        }
+                        walk.channels.insert(channel_id, 0);
+                        walk.entries.push(ChunkEntry {
+                            channel_id,
+                            log_time_ns,
+                            offset,
+                        });
+                        continue;
+                    }
+                    match self.state.handle(opcode, data) {
+                        Ok(Some(r)) => {
+                            if let Record::Message(m) = &r {
+                                walk.channels.insert(m.channel.id, 0);
+                            }
+                            if !matches!(r, Record::Schema(_) | Record::Channel(_)) {
+                                walk.other_records = true;
+                            }
+                            walk.records.push(r)
+                        }
+                        Ok(None) => {}
+                        Err(e) => break Some(format!("a record in it is malformed: {e:#}")),
+                    }
+                }
+                Err(mcap::McapError::BadChunkCrc { saved, calculated }) => {
+                    break Some(format!(
+                        "CRC mismatch (stored {saved:#010x}, computed {calculated:#010x})"
+                    ));
+                }
+                Err(e) => break Some(format!("{e}")),
+            }
+        };
+        walk
     }
 
     /// The index of what was read (call after `next_record` returned `None`).
@@ -627,8 +750,8 @@ impl Scan {
 /// returns an index of its intact chunks and what is damaged. Errors only
 /// when the file is unreadable, empty or not MCAP.
 pub fn scan(path: &Path) -> anyhow::Result<Scan> {
-    let mut r = RecoveringReader::open(path)?;
-    while r.next_record()?.is_some() {}
+    let mut r = RecoveringReader::open(path)?.with_raw_chunks();
+    while r.next_item()?.is_some() {}
     r.finish_scan()
 }
 
@@ -698,12 +821,12 @@ pub fn recover(input: &Path, output: &Path, force: bool) -> anyhow::Result<Recov
     if output.exists() && !force {
         bail!("{} exists; pass --force to replace it", output.display());
     }
-    let mut reader = RecoveringReader::open(input)?;
+    let mut reader = RecoveringReader::open(input)?.with_raw_chunks();
     let mut writer = super::McapWriter::create(output)?;
     let mut stats = super::CopyStats::default();
     let src = input.display().to_string();
-    while let Some(rec) = reader.next_record()? {
-        stats.copy_record(&mut writer, rec, &src)?;
+    while let Some(item) = reader.next_item()? {
+        stats.copy_item(&mut writer, item, &src)?;
     }
     writer.finish()?;
     Ok(RecoverReport {
@@ -721,14 +844,14 @@ pub fn copy_recovering(
     out: &mut super::McapWriter,
     cancel: &std::sync::atomic::AtomicBool,
 ) -> anyhow::Result<(super::CopyStats, Scan)> {
-    let mut reader = RecoveringReader::open(input)?;
+    let mut reader = RecoveringReader::open(input)?.with_raw_chunks();
     let mut stats = super::CopyStats::default();
     let src = input.display().to_string();
-    while let Some(rec) = reader.next_record()? {
+    while let Some(item) = reader.next_item()? {
         if cancel.load(std::sync::atomic::Ordering::Relaxed) {
             anyhow::bail!("{src}: copy cancelled");
         }
-        stats.copy_record(out, rec, &src)?;
+        stats.copy_item(out, item, &src)?;
     }
     Ok((stats, reader.finish_scan()?))
 }

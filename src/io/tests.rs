@@ -920,3 +920,80 @@ fn copy_after_own_channels_remaps_ids() {
     // The Log schema is shared between /own and the copied /nav/events.
     assert_eq!(s.schemas.len(), 3);
 }
+
+/// The copy of `process` (`copy_recovering`) keeps an input's compressed
+/// chunks byte for byte, re-compresses uncompressed ones, and gives a file
+/// that the mcap crate reads with every CRC checked: the same records as the
+/// input, then what was written after the copy.
+#[test]
+fn copy_recovering_keeps_compressed_chunks_as_they_are() {
+    let dir = tmpdir();
+    for compression in [Compression::Zstd, Compression::Lz4, Compression::None] {
+        let input = dir.path().join(format!("in-{compression:?}.mcap"));
+        let opts = WriterOptions {
+            compression,
+            ..small_chunks()
+        };
+        write_sample(&input, 3000, opts).unwrap();
+        let copy_to = |name: &str| -> PathBuf {
+            let out = dir.path().join(name);
+            let mut w = McapWriter::create_with(&out, small_chunks()).unwrap();
+            let cancel = std::sync::atomic::AtomicBool::new(false);
+            let (stats, scan) = copy_recovering(&input, &mut w, &cancel).unwrap();
+            assert!(scan.damage.is_empty(), "{:?}", scan.damage);
+            assert_eq!(stats.messages, 3000 + 150 + 15);
+            assert_eq!((stats.channels, stats.schemas), (3, 3));
+            // A channel of our own after the copy, as `process` adds /nav/*.
+            let ch = w.channel::<Log>("/nav/extra").unwrap();
+            for t in 0..5u64 {
+                w.write(&ch, 2_000_000_000 + t, &log(t)).unwrap();
+            }
+            w.finish().unwrap();
+            out
+        };
+        let out = copy_to("out1.mcap");
+        assert_eq!(
+            std::fs::read(&out).unwrap(),
+            std::fs::read(copy_to("out2.mcap")).unwrap(),
+            "{compression:?}: deterministic"
+        );
+        let got = all_records(&out).unwrap();
+        let want = all_records(&input).unwrap();
+        assert_eq!(got[..want.len()], want[..], "{compression:?}");
+        // A channel and 5 messages (the Log schema is the input's own).
+        assert_eq!(got.len(), want.len() + 1 + 5);
+        // The input's chunks, as they are (compressed), or re-compressed.
+        let (si, so) = (read_summary(&input).unwrap(), read_summary(&out).unwrap());
+        let (ib, ob) = (std::fs::read(&input).unwrap(), std::fs::read(&out).unwrap());
+        let bytes =
+            |b: &[u8], c: &ChunkInfo| b[c.offset as usize..(c.offset + c.length) as usize].to_vec();
+        let same = si
+            .chunks()
+            .iter()
+            .zip(so.chunks())
+            .filter(|(a, b)| bytes(&ib, a) == bytes(&ob, b))
+            .count();
+        let expect = if compression == Compression::None {
+            0
+        } else {
+            si.chunks().len()
+        };
+        assert_eq!(same, expect, "{compression:?}: chunks copied as they are");
+        // Every chunk of the output is compressed (contract: zstd or lz4).
+        for c in &so.inner.chunk_indexes {
+            assert!(
+                ["zstd", "lz4"].contains(&c.compression.as_str()),
+                "{}",
+                c.compression
+            );
+        }
+        // The mcap crate, CRCs checked: linear reading and the summary.
+        let n = mcap::MessageStream::new(&ob).unwrap().count();
+        assert_eq!(n, 3000 + 150 + 15 + 5);
+        assert!(mcap::MessageStream::new(&ob).unwrap().all(|m| m.is_ok()));
+        let summary = mcap::Summary::read(&ob).unwrap().unwrap();
+        assert_eq!(summary.stats.unwrap().message_count, n as u64);
+        // Indexed reading in time order gives every message.
+        assert_eq!(indexed(&out, &[], None, Order::Forward).len(), n);
+    }
+}

@@ -9,9 +9,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context as _, anyhow, bail};
-use mcap::records::{MessageHeader, Metadata};
+use mcap::records::MessageHeader;
 
-use super::{ChannelInfo, RawMessage, SchemaInfo};
+use super::sink::RawChunk;
+use super::{ChannelInfo, RawMessage, Record, SchemaInfo};
 
 /// Chunk compression.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -30,10 +31,6 @@ pub struct WriterOptions {
     pub compression: Compression,
     /// Compression level; 0 = the library default (zstd 3).
     pub compression_level: u32,
-    /// zstd worker threads; 0 = compress on the calling thread. Output bytes
-    /// do not depend on this for a given value, but keep it fixed for
-    /// byte-identical files across machines.
-    pub compression_threads: u32,
     /// MCAP header `profile`.
     pub profile: String,
     /// MCAP header `library`; fixed so output never depends on the mcap
@@ -47,7 +44,6 @@ impl Default for WriterOptions {
             chunk_size: 4 << 20,
             compression: Compression::Zstd,
             compression_level: 0,
-            compression_threads: 0,
             profile: String::new(),
             library: format!("pignav {}", env!("CARGO_PKG_VERSION")),
         }
@@ -126,7 +122,7 @@ pub fn ensure_distinct(input: &Path, output: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-type Inner = mcap::Writer<BufWriter<File>>;
+type Inner = super::sink::Sink<BufWriter<File>>;
 
 /// Writes an MCAP file. Output goes to a temporary file in the same
 /// directory, renamed to the final name only in [`McapWriter::finish`];
@@ -159,24 +155,19 @@ impl McapWriter {
                     tmp_path.display()
                 )
             })?;
-        let compression = match opts.compression {
-            Compression::None => None,
-            Compression::Zstd => Some(mcap::Compression::Zstd),
-            Compression::Lz4 => Some(mcap::Compression::Lz4),
-        };
-        let wo = mcap::WriteOptions::new()
-            .compression(compression)
-            .compression_level(opts.compression_level)
-            .compression_threads(opts.compression_threads)
-            .chunk_size(Some(opts.chunk_size.max(1)))
-            .profile(opts.profile)
-            .library(opts.library);
-        let inner = match wo.create(BufWriter::with_capacity(1 << 16, file)) {
+        let inner = match Inner::new(
+            BufWriter::with_capacity(1 << 16, file),
+            opts.compression,
+            opts.compression_level,
+            opts.chunk_size,
+            &opts.profile,
+            &opts.library,
+        ) {
             Ok(w) => w,
             Err(e) => {
                 let _ = std::fs::remove_file(&tmp_path);
                 return Err(anyhow!(
-                    "{}: cannot start the MCAP file: {e}",
+                    "{}: cannot start the MCAP file: {e:#}",
                     path.display()
                 ));
             }
@@ -230,20 +221,40 @@ impl McapWriter {
                 .find(|id| !self.schemas.contains_key(id))
                 .ok_or_else(|| anyhow!("{}: too many schemas", self.path.display()))?,
         };
-        let path = self.path.display().to_string();
-        self.inner()?
-            .add_schema_with_id(id, name, encoding, data)
-            .map_err(|e| anyhow!("{path}: cannot write schema {name}: {e}"))?;
+        self.register_schema(id, name, encoding, data, true)?;
+        Ok(id)
+    }
+
+    /// Puts schema `id` into the tables (and, with `write`, its record into
+    /// the file).
+    fn register_schema(
+        &mut self,
+        id: u16,
+        name: &str,
+        encoding: &str,
+        data: &[u8],
+        write: bool,
+    ) -> anyhow::Result<()> {
+        let data: Arc<[u8]> = Arc::from(data);
+        self.inner()?.add_schema(
+            id,
+            super::sink::SchemaRec {
+                name: name.to_string(),
+                encoding: encoding.to_string(),
+                data: Arc::clone(&data),
+            },
+            write,
+        );
         self.schemas.insert(
             id,
             Arc::new(SchemaInfo {
                 id,
                 name: name.to_string(),
                 encoding: encoding.to_string(),
-                data: Arc::from(data),
+                data,
             }),
         );
-        Ok(id)
+        Ok(())
     }
 
     /// Registers a channel. Reuses `preferred_id` if it already holds exactly
@@ -277,10 +288,40 @@ impl McapWriter {
                     .ok_or_else(|| anyhow!("{}: too many channels", self.path.display()))?
             }
         };
+        self.register_channel(id, schema_id, topic, message_encoding, metadata, true)?;
+        Ok(ChannelId(id))
+    }
+
+    /// Puts channel `id` into the tables (and, with `write`, its record
+    /// into the file).
+    fn register_channel(
+        &mut self,
+        id: u16,
+        schema_id: u16,
+        topic: &str,
+        message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
+        write: bool,
+    ) -> anyhow::Result<()> {
+        if schema_id != 0 && !self.schemas.contains_key(&schema_id) {
+            bail!(
+                "{}: the channel of topic {topic} refers to schema id {schema_id}, which is not registered",
+                self.path.display()
+            );
+        }
         let path = self.path.display().to_string();
         self.inner()?
-            .add_channel_with_id(id, schema_id, topic, message_encoding, metadata)
-            .map_err(|e| anyhow!("{path}: cannot write the channel of topic {topic}: {e}"))?;
+            .add_channel(
+                id,
+                super::sink::ChannelRec {
+                    schema_id,
+                    topic: topic.to_string(),
+                    message_encoding: message_encoding.to_string(),
+                    metadata: metadata.clone(),
+                },
+                write,
+            )
+            .map_err(|e| anyhow!("{path}: cannot write the channel of topic {topic}: {e:#}"))?;
         self.channels.insert(
             id,
             ChannelEntry {
@@ -291,7 +332,7 @@ impl McapWriter {
                 next_sequence: 0,
             },
         );
-        Ok(ChannelId(id))
+        Ok(())
     }
 
     /// Registers the schema of `M` (deduplicated by name and data) and a
@@ -324,6 +365,86 @@ impl McapWriter {
         )
     }
 
+    /// Copies an input chunk as it is (compressed bytes, CRC, message
+    /// records; fresh message indexes): `defs` are the schemas and channels
+    /// first defined in it, which keep their ids (a chunk's records name
+    /// them by id). Errors if an id is taken by different content.
+    pub fn copy_chunk(&mut self, defs: &[Record], chunk: &RawChunk) -> anyhow::Result<()> {
+        crate::interrupt::check()?;
+        for d in defs {
+            match d {
+                Record::Schema(s) => self.exact_schema(s, false)?,
+                Record::Channel(ch) => {
+                    if let Some(s) = &ch.schema {
+                        // Defined before this chunk but kept under another
+                        // id (identical content): written again under its own.
+                        let in_chunk = defs
+                            .iter()
+                            .any(|d| matches!(d, Record::Schema(x) if x.id == s.id));
+                        if !in_chunk {
+                            self.exact_schema(s, true)?;
+                        }
+                    }
+                    self.exact_channel(ch)?;
+                }
+                _ => bail!(
+                    "{}: a copied chunk defines a record other than a schema or channel",
+                    self.path.display()
+                ),
+            }
+        }
+        let path = self.path.display().to_string();
+        self.inner()?
+            .copy_chunk(chunk)
+            .map_err(|e| anyhow!("{path}: cannot copy a chunk: {e:#}"))
+    }
+
+    /// Schema `s` under its own id (`write`: its record into the file when
+    /// it is not registered yet).
+    fn exact_schema(&mut self, s: &SchemaInfo, write: bool) -> anyhow::Result<()> {
+        match self.schemas.get(&s.id) {
+            Some(k) if k.name == s.name && k.encoding == s.encoding && k.data == s.data => Ok(()),
+            Some(k) => bail!(
+                "{}: schema id {} is taken by {} and cannot hold {} of the copied chunk",
+                self.path.display(),
+                s.id,
+                k.name,
+                s.name
+            ),
+            None => self.register_schema(s.id, &s.name, &s.encoding, &s.data, write),
+        }
+    }
+
+    /// Channel `ch`, defined in a copied chunk, under its own id.
+    fn exact_channel(&mut self, ch: &ChannelInfo) -> anyhow::Result<()> {
+        let schema_id = ch.schema.as_ref().map_or(0, |s| s.id);
+        match self.channels.get(&ch.id) {
+            Some(c)
+                if c.topic == ch.topic
+                    && c.schema_id == schema_id
+                    && c.message_encoding == ch.message_encoding
+                    && c.metadata == ch.metadata =>
+            {
+                Ok(())
+            }
+            Some(c) => bail!(
+                "{}: channel id {} is taken by topic {} and cannot hold topic {} of the copied chunk",
+                self.path.display(),
+                ch.id,
+                c.topic,
+                ch.topic
+            ),
+            None => self.register_channel(
+                ch.id,
+                schema_id,
+                &ch.topic,
+                &ch.message_encoding,
+                &ch.metadata,
+                false,
+            ),
+        }
+    }
+
     fn write_inner(
         &mut self,
         ch: ChannelId,
@@ -343,14 +464,22 @@ impl McapWriter {
         let Some(inner) = self.inner.as_mut() else {
             bail!("{}: the writer is already finished", self.path.display());
         };
-        inner.write_to_known_channel(&header, data).map_err(|e| {
-            anyhow!(
-                "{}: topic {} at t={} ns: cannot write the message: {e}",
-                self.path.display(),
-                entry.topic,
-                header.log_time
+        inner
+            .message(
+                header.channel_id,
+                header.sequence,
+                header.log_time,
+                header.publish_time,
+                data,
             )
-        })
+            .map_err(|e| {
+                anyhow!(
+                    "{}: topic {} at t={} ns: cannot write the message: {e:#}",
+                    self.path.display(),
+                    entry.topic,
+                    header.log_time
+                )
+            })
     }
 
     /// Writes `msg` with log_time = publish_time = `time_ns`; sequence counts
@@ -401,11 +530,8 @@ impl McapWriter {
     ) -> anyhow::Result<()> {
         let path = self.path.display().to_string();
         self.inner()?
-            .write_metadata(&Metadata {
-                name: name.to_string(),
-                metadata: metadata.clone(),
-            })
-            .map_err(|e| anyhow!("{path}: cannot write metadata {name:?}: {e}"))
+            .metadata(name, metadata)
+            .map_err(|e| anyhow!("{path}: cannot write metadata {name:?}: {e:#}"))
     }
 
     pub fn write_attachment(
@@ -418,14 +544,8 @@ impl McapWriter {
     ) -> anyhow::Result<()> {
         let path = self.path.display().to_string();
         self.inner()?
-            .attach(&mcap::Attachment {
-                log_time: log_time_ns,
-                create_time: create_time_ns,
-                name: name.to_string(),
-                media_type: media_type.to_string(),
-                data: std::borrow::Cow::Borrowed(data),
-            })
-            .map_err(|e| anyhow!("{path}: cannot write attachment {name:?}: {e}"))
+            .attachment(log_time_ns, create_time_ns, name, media_type, data)
+            .map_err(|e| anyhow!("{path}: cannot write attachment {name:?}: {e:#}"))
     }
 
     /// Writes the summary, flushes, fsyncs and renames the temporary file to
@@ -433,15 +553,13 @@ impl McapWriter {
     pub fn finish(mut self) -> anyhow::Result<()> {
         let path = self.path.clone();
         let p = path.display();
-        let mut inner = self
+        let inner = self
             .inner
             .take()
             .ok_or_else(|| anyhow!("{p}: already finished"))?;
-        inner
-            .finish()
-            .map_err(|e| anyhow!("{p}: cannot write the summary: {e}"))?;
         let file = inner
-            .into_inner()
+            .finish()
+            .map_err(|e| anyhow!("{p}: cannot write the summary: {e:#}"))?
             .into_inner()
             .map_err(|e| anyhow!("{p}: cannot flush the output: {}", e.error()))?;
         file.sync_all()
@@ -474,10 +592,8 @@ impl Drop for McapWriter {
         if self.finished {
             return;
         }
-        if let Some(inner) = self.inner.take() {
-            // into_inner skips writing the summary; the file is discarded.
-            drop(inner.into_inner());
-        }
+        // The summary is never written: the file is discarded.
+        drop(self.inner.take());
         let _ = std::fs::remove_file(&self.tmp_path);
     }
 }

@@ -1311,8 +1311,9 @@ fn process_once(
     opts: &ProcessOptions,
     unchecked: Option<InputIndex>,
 ) -> Result<Attempt> {
-    // The copy of every input record into the output (decompression and
-    // recompression: a core's work) needs nothing from the filters, so it
+    // The copy of every input record into the output (each chunk
+    // decompressed to be checked, then written as it is) needs nothing from
+    // the filters, so it
     // starts first and runs beside the index scan (if any) and passes 1 and
     // 2; the /nav/* topics follow it in pass 3. The writer's calls, and so
     // the output bytes, are in the same order. Any early return below
