@@ -187,11 +187,13 @@ impl Stream {
         Ok(())
     }
 
-    pub fn odometer(&mut self, t_ns: u64, ticks: Vec<i64>, at: &str) -> Result<()> {
+    /// One odometer sample; `at` names it in errors (formatted only then:
+    /// this runs for every sample of the forward pass).
+    pub fn odometer(&mut self, t_ns: u64, ticks: &[i64], at: &dyn Fn() -> String) -> Result<()> {
         match &self.first_ticks {
-            None => self.first_ticks = Some(ticks.clone()),
-            Some(f) if self.c_bn.is_none() && *f != ticks => {
-                self.align(t_ns, at)?;
+            None => self.first_ticks = Some(ticks.to_vec()),
+            Some(f) if self.c_bn.is_none() && f.as_slice() != ticks => {
+                self.align(t_ns, &at())?;
                 // The window open at departure starts along the aligned axis
                 // (the tool stood still until a few mm ago).
                 let axis = self.axis();
@@ -204,29 +206,33 @@ impl Stream {
         let x1 = self.axis();
         let Some((t0, start, x0)) = &self.win_start else {
             // The combiner's windows start at the same sample.
-            let _ = self.wheels.feed(t_ns, &ticks, 0.0, &mut Vec::new());
-            self.win_start = Some((t_ns, ticks, x1));
+            let _ = self.wheels.feed(t_ns, ticks, 0.0, &mut Vec::new());
+            self.win_start = Some((t_ns, ticks.to_vec(), x1));
             return Ok(());
         };
         if ticks.len() != start.len() {
             bail!(
-                "{at}: {} wheels, earlier samples had {}",
+                "{}: {} wheels, earlier samples had {}",
+                at(),
                 ticks.len(),
                 start.len()
             );
         }
         if t_ns < *t0 {
-            bail!("{at}: timestamp before the previous sample ({t0} ns)");
+            bail!("{}: timestamp before the previous sample ({t0} ns)", at());
         }
         let theta = x0.angle(&x1);
         // The combiner closes its windows at the same samples (≥ 0.1 s apart
         // from the first one).
-        let step = self.wheels.feed(t_ns, &ticks, theta, &mut Vec::new());
+        let step = self.wheels.feed(t_ns, ticks, theta, &mut Vec::new());
         if t_ns - t0 < WINDOW_NS {
             return Ok(());
         }
         let Some(step) = step else {
-            bail!("{at}: the odometer windows lost step with the wheel combiner");
+            bail!(
+                "{}: the odometer windows lost step with the wheel combiner",
+                at()
+            );
         };
         let ds_m = step.ds_m;
         let bis = (x0 + x1).try_normalize(1e-12).unwrap_or(x1);
@@ -258,7 +264,7 @@ impl Stream {
                 turn_rad: self.turn_rad - (1.0 - f) * theta,
             });
         }
-        self.win_start = Some((t_ns, ticks, x1));
+        self.win_start = Some((t_ns, ticks.to_vec(), x1));
         Ok(())
     }
 }
@@ -329,7 +335,7 @@ pub fn read_passes(
                 if s.ticks.is_empty() {
                     bail!("{at}: no wheel ticks");
                 }
-                st.odometer(s.timestamp_ns, s.ticks, &at)?;
+                st.odometer(s.timestamp_ns, &s.ticks, &|| at.clone())?;
             }
             "/marker_pass" => {
                 let p: msg::MarkerPass = m.decode().with_context(|| input.display().to_string())?;

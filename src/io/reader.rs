@@ -860,6 +860,17 @@ impl IndexedMessages {
     }
 
     pub fn next_message(&mut self) -> anyhow::Result<Option<RawMessage>> {
+        let mut slot = None;
+        Ok(if self.next_message_into(&mut slot)? {
+            slot
+        } else {
+            None
+        })
+    }
+
+    /// Like [`IndexedMessages::next_message`], into `slot` (its buffer
+    /// reused when it holds a message): false at the end.
+    pub fn next_message_into(&mut self, slot: &mut Option<RawMessage>) -> anyhow::Result<bool> {
         if self.failed {
             bail!(
                 "{}: reading already stopped on an earlier error",
@@ -867,14 +878,14 @@ impl IndexedMessages {
             );
         }
         crate::interrupt::check()?;
-        let r = self.next_inner();
+        let r = self.next_inner(slot);
         if r.is_err() {
             self.failed = true;
         }
         r
     }
 
-    fn next_inner(&mut self) -> anyhow::Result<Option<RawMessage>> {
+    fn next_inner(&mut self, slot: &mut Option<RawMessage>) -> anyhow::Result<bool> {
         let Self {
             path,
             file,
@@ -885,11 +896,11 @@ impl IndexedMessages {
             ..
         } = self;
         let Some(reader) = reader else {
-            return Ok(None);
+            return Ok(false);
         };
         loop {
             let Some(event) = reader.next_event() else {
-                return Ok(None);
+                return Ok(false);
             };
             match event {
                 Ok(IndexedReadEvent::ReadChunkRequest { offset, length }) => {
@@ -909,29 +920,52 @@ impl IndexedMessages {
                         .context(ctx()));
                     }
                     buf.clear();
-                    buf.resize(length, 0);
                     file.seek(SeekFrom::Start(offset)).with_context(ctx)?;
-                    file.read_exact(buf).with_context(ctx)?;
+                    // read_to_end fills the spare capacity without zeroing it.
+                    let got = (&mut *file)
+                        .take(length as u64)
+                        .read_to_end(buf)
+                        .with_context(ctx)?;
+                    if got != length {
+                        return Err(anyhow!("the file ends {} bytes into it", got).context(ctx()));
+                    }
                     reader
                         .insert_chunk_record_data(offset, buf)
                         .map_err(|e| anyhow!("corrupted chunk: {e}").context(ctx()))?;
                 }
                 Ok(IndexedReadEvent::Message { header, data }) => {
-                    let channel = channels.get(&header.channel_id).cloned().ok_or_else(|| {
-                        anyhow!(
-                            "{}: message at t={} ns refers to channel id {}, which the summary does not list",
-                            path.display(),
-                            header.log_time,
-                            header.channel_id
-                        )
-                    })?;
-                    return Ok(Some(RawMessage {
-                        channel,
-                        sequence: header.sequence,
-                        log_time_ns: header.log_time,
-                        publish_time_ns: header.publish_time,
-                        data: data.to_vec(),
-                    }));
+                    let channel = || {
+                        channels.get(&header.channel_id).cloned().ok_or_else(|| {
+                            anyhow!(
+                                "{}: message at t={} ns refers to channel id {}, which the summary does not list",
+                                path.display(),
+                                header.log_time,
+                                header.channel_id
+                            )
+                        })
+                    };
+                    match slot {
+                        Some(m) => {
+                            if m.channel.id != header.channel_id {
+                                m.channel = channel()?;
+                            }
+                            m.sequence = header.sequence;
+                            m.log_time_ns = header.log_time;
+                            m.publish_time_ns = header.publish_time;
+                            m.data.clear();
+                            m.data.extend_from_slice(data);
+                        }
+                        None => {
+                            *slot = Some(RawMessage {
+                                channel: channel()?,
+                                sequence: header.sequence,
+                                log_time_ns: header.log_time,
+                                publish_time_ns: header.publish_time,
+                                data: data.to_vec(),
+                            })
+                        }
+                    }
+                    return Ok(true);
                 }
                 Err(e) => bail!("{}: indexed reading failed: {e}", path.display()),
             }

@@ -223,6 +223,8 @@ struct InputSource {
     notes: Option<SharedNotes>,
     batch: usize,
     correction: Option<crate::calib::ImuCorrection>,
+    /// The message being decoded (its buffer reused for the next).
+    slot: Option<crate::io::RawMessage>,
 }
 
 impl Source for InputSource {
@@ -231,11 +233,12 @@ impl Source for InputSource {
         let mut batch = Vec::with_capacity(self.batch);
         let mut more = true;
         while batch.len() < self.batch {
-            let Some(m) = self.messages.next_message()? else {
+            if !self.messages.next_message_into(&mut self.slot)? {
                 more = false;
                 break;
-            };
-            match self.check.check(&m) {
+            }
+            let Some(m) = &self.slot else { break };
+            match self.check.check(m) {
                 Some(Checked::Imu {
                     t_ns,
                     dt_s,
@@ -965,11 +968,9 @@ impl Stage for ForwardStage {
                         st.imu(*s);
                         Ok(())
                     }
-                    Input::Odometer { t_ns, ticks } => st.odometer(
-                        *t_ns,
-                        ticks.clone(),
-                        &format!("topic /odometer at t={t_ns} ns"),
-                    ),
+                    Input::Odometer { t_ns, ticks } => {
+                        st.odometer(*t_ns, ticks, &|| format!("topic /odometer at t={t_ns} ns"))
+                    }
                     Input::Pass { t_ns, id } => {
                         st.pass(*t_ns, id.clone());
                         Ok(())
@@ -1650,10 +1651,13 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
         notes: None,
         batch: BATCH,
         correction: None,
+        slot: None,
     };
     let mut n = 0u64;
-    while let Some(m) = src.messages.next_message()? {
-        if src.check.check(&m).is_some() {
+    while src.messages.next_message_into(&mut src.slot)? {
+        if let Some(m) = &src.slot
+            && src.check.check(m).is_some()
+        {
             n += 1;
         }
     }
@@ -1863,6 +1867,7 @@ where
         notes,
         batch: opts.batch.max(1),
         correction: index.correction,
+        slot: None,
     };
     let port = g.source("read", src);
     let port = g.stage(label, port, stage);

@@ -394,7 +394,10 @@ impl NavCheck {
             );
             return None;
         }
-        if let Some((prev_t, prev_raw)) = &self.last_odo {
+        // Taken out for the checks below and put back with these ticks (its
+        // buffer reused: this runs for every odometer sample).
+        let mut last = self.last_odo.take();
+        if let Some((prev_t, prev_raw)) = &last {
             let step = self.step(*prev_t, t);
             if step <= 0 {
                 self.notes.fault(
@@ -403,13 +406,13 @@ impl NavCheck {
                     t,
                     "duplicate timestamp (the first sample of that time is used); excluded".into(),
                 );
+                self.last_odo = last;
                 return None;
             }
             if let Some(mpt) = self.cfg.meters_per_tick {
                 let dt_s = (step as f64 * 1e-9).max(0.01);
                 let limit = (MAX_SPEED_M_S * dt_s / mpt).ceil() as i128 + 100;
-                let prev_raw = prev_raw.clone();
-                for (w, (&cur, &prev)) in s.ticks.iter().zip(&prev_raw).enumerate() {
+                for (w, (&cur, &prev)) in s.ticks.iter().zip(prev_raw).enumerate() {
                     let d = cur as i128 - prev as i128;
                     if d.abs() > limit {
                         let (from, to) = if self.reverse {
@@ -433,13 +436,18 @@ impl NavCheck {
             }
         }
         self.notes.good(T, None);
-        self.last_odo = Some((t, s.ticks.clone()));
-        let ticks = s
-            .ticks
-            .iter()
-            .zip(&self.tick_offset)
-            .map(|(a, o)| a.wrapping_add(*o))
-            .collect();
+        match &mut last {
+            Some((lt, raw)) => {
+                *lt = t;
+                raw.clone_from(&s.ticks);
+            }
+            None => last = Some((t, s.ticks.clone())),
+        }
+        self.last_odo = last;
+        let mut ticks = s.ticks;
+        for (a, o) in ticks.iter_mut().zip(&self.tick_offset) {
+            *a = a.wrapping_add(*o);
+        }
         Some(Checked::Odometer { t_ns: t, ticks })
     }
 
