@@ -1689,6 +1689,7 @@ impl CopyThread {
         let handle = std::thread::Builder::new()
             .name("pignav-copy".into())
             .spawn(move || -> Result<Copied> {
+                lower_own_priority();
                 let t0 = Instant::now();
                 let mut w = McapWriter::create_with(
                     &dst,
@@ -1719,6 +1720,20 @@ impl CopyThread {
         handle
             .join()
             .map_err(|_| anyhow::anyhow!("the copy of {} panicked", self.input.display()))?
+    }
+}
+
+/// Lowers the calling thread's scheduling priority (nice 10): the copy is
+/// off the critical path, so on a busy machine it takes the cycles the
+/// readers and filters leave, and finishes before pass 3 needs the writer.
+/// Best effort: a failure changes only the speed.
+fn lower_own_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: gettid and setpriority take and return plain integers; on
+    // Linux PRIO_PROCESS with a thread id applies to that thread alone.
+    unsafe {
+        let tid = libc::gettid();
+        let _ = libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 10);
     }
 }
 
