@@ -88,8 +88,11 @@ pub struct FilterConfig {
     pub class: SensorClass,
     /// Covariance propagation period, s. 0.2 s gives the same accuracy as
     /// 0.1 s on the 18 benchmark runs (H80 equal, V80 within 0.001 m) at half
-    /// the covariance cost; 0.5 s makes the separation dishonest (BENCHMARKS.md,
-    /// `pignav process` at scale, sessions 6 and 7).
+    /// the covariance cost, and 0.3 s the same as 0.2 s (H80 within 0.002 m,
+    /// V80 within 0.003 m, separation mean squares within 0.03) at two thirds
+    /// of it; 0.5 s made the separation dishonest before the heading
+    /// linearization terms (BENCHMARKS.md, `pignav process` at scale,
+    /// sessions 6-8).
     pub cov_period_s: f64,
     /// Non-holonomic constraint noise: lateral and vertical body velocity, m/s
     /// (the pig rides the pipe wall on its cups; welds and ovality jolt it by
@@ -112,7 +115,7 @@ impl Default for FilterConfig {
     fn default() -> Self {
         Self {
             class: SensorClass::default(),
-            cov_period_s: 0.2,
+            cov_period_s: 0.3,
             nhc_sigma_m_s: 0.015,
             zupt_sigma_m_s: 0.002,
             gate_chi2_3dof: 16.266,

@@ -195,7 +195,7 @@ pub fn dynamics<const S: usize>(lin: &Linearization, class: &SensorClass) -> SMa
 }
 
 /// Transition matrix over `dt_s` to second order: Φ = I + F Δt + ½ (F Δt)²
-/// (Groves eq. 3.34 truncated; F changes slowly over the 0.2 s steps used).
+/// (Groves eq. 3.34 truncated; F changes slowly over the 0.3 s steps used).
 /// F has about 80 non-zero entries of S² ≥ 576 ([`dynamics`]), so the square is
 /// formed column by column from the non-zero entries only.
 pub fn transition<const S: usize>(f: &SMatrix<f64, S, S>, dt_s: f64) -> SMatrix<f64, S, S> {
