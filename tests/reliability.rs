@@ -265,6 +265,21 @@ fn corrupt_chunk_is_skipped_with_its_time_range_and_nothing_after_it_is_lost() {
         "{e}"
     );
     warning_with(&out, &["corrupt chunk", &range]);
+    // The file's own summary does not show the damage, so the run is made
+    // again on the scan's index: the user is told, and no warning of the
+    // first attempt is printed twice.
+    assert!(
+        e.contains("processing again on an index of the intact chunks"),
+        "{e}"
+    );
+    let mut lines: Vec<&str> = e
+        .lines()
+        .filter(|l| l.starts_with("pignav: warning"))
+        .collect();
+    let n = lines.len();
+    lines.sort();
+    lines.dedup();
+    assert_eq!(lines.len(), n, "a warning printed twice:\n{e}");
     // The IMU gap it leaves is reported with its times: from the last sample
     // before the chunk to the first after it. A sample stamped with the chunk's
     // first or last time may sit in the neighbouring chunk (chunks split where

@@ -12,7 +12,7 @@
 //! propagated so the sigmas are honest); `odometer` uses no markers; `full`
 //! uses the odometer, zero velocity and the `marker` points of the survey.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -1276,10 +1276,23 @@ pub fn process(
     // summary did not describe its data: the run is made again on the scan's
     // index, which reports the damage. A file without a readable summary is
     // scanned first.
+    let said = Said::default();
     if let Some(index) = file_summary_index(input) {
-        match process_once(input, survey_path, &survey, &output, opts, Some(index)) {
+        match process_once(
+            input,
+            survey_path,
+            &survey,
+            &output,
+            opts,
+            Some(index),
+            &said,
+        ) {
             Ok(Attempt::Done(s)) => return Ok(*s),
-            Ok(Attempt::Rescan) => {}
+            Ok(Attempt::Rescan) => said.warn(&format!(
+                "{}: the copy found damage that the file's summary does not show; \
+                 processing again on an index of the intact chunks",
+                input.display()
+            )),
             Err(e)
                 if crate::interrupt::pending()
                     || !crate::io::scan(input).is_ok_and(|s| !s.damage.is_empty()) =>
@@ -1289,9 +1302,29 @@ pub fn process(
             Err(_) => {}
         }
     }
-    match process_once(input, survey_path, &survey, &output, opts, None)? {
+    match process_once(input, survey_path, &survey, &output, opts, None, &said)? {
         Attempt::Done(s) => Ok(*s),
         Attempt::Rescan => bail!("{}: the index scan did not settle", input.display()),
+    }
+}
+
+/// The warnings one [`process`] call has printed on stderr: a second
+/// attempt (on the scan's index) repeats the first one's, and each is
+/// printed once.
+#[derive(Default)]
+struct Said(Mutex<BTreeSet<String>>);
+
+impl Said {
+    /// Prints `pignav: warning: TEXT` unless this call printed it already.
+    fn warn(&self, text: &str) {
+        let new = self
+            .0
+            .lock()
+            .map(|mut s| s.insert(text.to_string()))
+            .unwrap_or(true);
+        if new {
+            eprintln!("pignav: warning: {text}");
+        }
     }
 }
 
@@ -1311,6 +1344,7 @@ fn process_once(
     output: &Path,
     opts: &ProcessOptions,
     unchecked: Option<InputIndex>,
+    said: &Said,
 ) -> Result<Attempt> {
     // The copy of every input record into the output (each chunk
     // decompressed to be checked, then written as it is) needs nothing from
@@ -1337,7 +1371,7 @@ fn process_once(
             "{}: topic /marker_pass has no messages: the solution uses the odometer only (no marker corrections)",
             input.display()
         );
-        eprintln!("pignav: warning: {text}");
+        said.warn(&text);
         index
             .events
             .push(Event::warn(index.summary.message_start_time_ns, text));
@@ -1458,7 +1492,7 @@ fn process_once(
             )?;
             let alignment = alignment.context("navigation never started")?;
             for w in alignment.launch.iter().flat_map(|l| &l.warnings) {
-                eprintln!("pignav: warning: {}: {w}", input.display());
+                said.warn(&format!("{}: {w}", input.display()));
             }
             let mut fwd_done =
                 fwd_done.context("the forward pass ended without its final state")?;
@@ -2689,7 +2723,16 @@ mod tests {
                 "the fixture's summary reads"
             );
             let out = tmp.path().join(format!("{name}.mcap"));
-            let done = process_once(&input, &survey_path, &survey, &out, &opts, index).unwrap();
+            let done = process_once(
+                &input,
+                &survey_path,
+                &survey,
+                &out,
+                &opts,
+                index,
+                &Said::default(),
+            )
+            .unwrap();
             assert!(
                 matches!(done, Attempt::Done(_)),
                 "{name}: asked for a rescan"
