@@ -1288,11 +1288,7 @@ pub fn process(
             &said,
         ) {
             Ok(Attempt::Done(s)) => return Ok(*s),
-            Ok(Attempt::Rescan) => said.warn(&format!(
-                "{}: the copy found damage that the file's summary does not show; \
-                 processing again on an index of the intact chunks",
-                input.display()
-            )),
+            Ok(Attempt::Rescan) => {}
             Err(e)
                 if crate::interrupt::pending()
                     || !crate::io::scan(input).is_ok_and(|s| !s.damage.is_empty()) =>
@@ -1301,6 +1297,11 @@ pub fn process(
             }
             Err(_) => {}
         }
+        said.warn(&format!(
+            "{}: the file has damage that its summary does not show; \
+             processing again on an index of the intact chunks",
+            input.display()
+        ));
     }
     match process_once(input, survey_path, &survey, &output, opts, None, &said)? {
         Attempt::Done(s) => Ok(*s),
