@@ -15,6 +15,7 @@ use std::io::Write;
 
 use anyhow::{Context as _, bail};
 
+use super::SchemaInfo;
 use super::writer::Compression;
 
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
@@ -89,14 +90,8 @@ fn end_record(buf: &mut [u8], at: usize) {
     buf[at..at + 8].copy_from_slice(&len.to_le_bytes());
 }
 
-/// A schema as the summary repeats it.
-pub(crate) struct SchemaRec {
-    pub name: String,
-    pub encoding: String,
-    pub data: std::sync::Arc<[u8]>,
-}
-
-/// A channel as the summary repeats it.
+/// A channel's content, as its record holds it.
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub(crate) struct ChannelRec {
     pub schema_id: u16,
     pub topic: String,
@@ -104,9 +99,9 @@ pub(crate) struct ChannelRec {
     pub metadata: BTreeMap<String, String>,
 }
 
-fn schema_record(buf: &mut Vec<u8>, id: u16, s: &SchemaRec) {
+fn schema_record(buf: &mut Vec<u8>, s: &SchemaInfo) {
     let at = begin_record(buf, op::SCHEMA);
-    buf.u16(id);
+    buf.u16(s.id);
     buf.str(&s.name);
     buf.str(&s.encoding);
     buf.u32(s.data.len() as u32);
@@ -199,8 +194,6 @@ pub(crate) struct Sink<W: Write> {
     /// Scratch: the compressed chunk, an encoded record.
     compressed: Vec<u8>,
     scratch: Vec<u8>,
-    schemas: BTreeMap<u16, SchemaRec>,
-    channels: BTreeMap<u16, ChannelRec>,
     chunk_indexes: Vec<ChunkIndexRec>,
     attachment_indexes: Vec<AttachmentIndexRec>,
     metadata_indexes: Vec<(u64, u64, String)>,
@@ -247,8 +240,6 @@ impl<W: Write> Sink<W> {
             chunk_index: BTreeMap::new(),
             compressed: Vec::new(),
             scratch: Vec::new(),
-            schemas: BTreeMap::new(),
-            channels: BTreeMap::new(),
             chunk_indexes: Vec::new(),
             attachment_indexes: Vec::new(),
             metadata_indexes: Vec::new(),
@@ -275,21 +266,14 @@ impl<W: Write> Sink<W> {
         Ok(())
     }
 
-    /// Registers a schema; `write` puts its record into the open chunk
-    /// (false when it is already in the file, inside a copied chunk).
-    pub fn add_schema(&mut self, id: u16, s: SchemaRec, write: bool) {
-        if write {
-            schema_record(&mut self.chunk, id, &s);
-        }
-        self.schemas.insert(id, s);
+    /// Puts a Schema record into the open chunk.
+    pub fn schema(&mut self, s: &SchemaInfo) {
+        schema_record(&mut self.chunk, s);
     }
 
-    /// Registers a channel; `write` as for [`Sink::add_schema`].
-    pub fn add_channel(&mut self, id: u16, c: ChannelRec, write: bool) -> anyhow::Result<()> {
-        if write {
-            channel_record(&mut self.chunk, id, &c);
-        }
-        self.channels.insert(id, c);
+    /// Puts a Channel record into the open chunk.
+    pub fn channel(&mut self, id: u16, c: &ChannelRec) -> anyhow::Result<()> {
+        channel_record(&mut self.chunk, id, c);
         self.close_chunk_if_full()
     }
 
@@ -446,9 +430,9 @@ impl<W: Write> Sink<W> {
         Ok(())
     }
 
-    /// Copies an input chunk as it is (its schemas and channels must have
-    /// been registered with `write` false), with fresh message indexes. The
-    /// chunk's time fields are set to its messages' range.
+    /// Copies an input chunk as it is (its schemas and channels are in the
+    /// writer's tables, their records inside the chunk), with fresh message
+    /// indexes. The chunk's time fields are set to its messages' range.
     pub fn copy_chunk(&mut self, c: &RawChunk) -> anyhow::Result<()> {
         self.close_chunk()?;
         let compression = compression_name(&c.compression)?;
@@ -458,12 +442,6 @@ impl<W: Write> Sink<W> {
         let mut times = None;
         let mut index: BTreeMap<u16, Vec<(u64, u64)>> = BTreeMap::new();
         for e in &c.entries {
-            if !self.channels.contains_key(&e.channel_id) {
-                bail!(
-                    "a copied chunk has a message on channel id {} that is not registered",
-                    e.channel_id
-                );
-            }
             widen(&mut times, e.log_time_ns);
             widen(&mut self.time_range, e.log_time_ns);
             *self.message_counts.entry(e.channel_id).or_insert(0) += 1;
@@ -542,9 +520,14 @@ impl<W: Write> Sink<W> {
         self.put(&buf)
     }
 
-    /// Closes the data section and writes the summary, summary offsets,
-    /// footer and end magic; returns the output stream.
-    pub fn finish(mut self) -> anyhow::Result<W> {
+    /// Closes the data section and writes the summary (with these schemas
+    /// and channels: the writer's tables), summary offsets, footer and end
+    /// magic; returns the output stream.
+    pub fn finish(
+        mut self,
+        schemas: &BTreeMap<u16, std::sync::Arc<SchemaInfo>>,
+        channels: &[(u16, &ChannelRec)],
+    ) -> anyhow::Result<W> {
         self.close_chunk()?;
         let data_crc = self.crc.clone().finalize();
         let mut buf = Vec::new();
@@ -564,12 +547,12 @@ impl<W: Write> Sink<W> {
             }
         };
         let from = s.len();
-        for (id, sc) in &self.schemas {
-            schema_record(&mut s, *id, sc);
+        for sc in schemas.values() {
+            schema_record(&mut s, sc);
         }
         group(&mut s, op::SCHEMA, from);
         let from = s.len();
-        for (id, c) in &self.channels {
+        for (id, c) in channels {
             channel_record(&mut s, *id, c);
         }
         group(&mut s, op::CHANNEL, from);
@@ -577,8 +560,8 @@ impl<W: Write> Sink<W> {
         let (t0, t1) = self.time_range.unwrap_or((0, 0));
         let at = begin_record(&mut s, op::STATISTICS);
         s.u64(self.message_counts.values().sum());
-        s.u16(self.schemas.len() as u16);
-        s.u32(self.channels.len() as u32);
+        s.u16(schemas.len() as u16);
+        s.u32(channels.len() as u32);
         s.u32(self.attachment_indexes.len() as u32);
         s.u32(self.metadata_indexes.len() as u32);
         s.u32(self.chunk_indexes.len() as u32);

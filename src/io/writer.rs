@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use anyhow::{Context as _, anyhow, bail};
 use mcap::records::MessageHeader;
 
-use super::sink::RawChunk;
+use super::sink::{ChannelRec, RawChunk};
 use super::{ChannelInfo, RawMessage, Record, SchemaInfo};
 
 /// Chunk compression.
@@ -55,10 +55,7 @@ impl Default for WriterOptions {
 pub struct ChannelId(pub u16);
 
 struct ChannelEntry {
-    topic: String,
-    schema_id: u16,
-    message_encoding: String,
-    metadata: BTreeMap<String, String>,
+    rec: ChannelRec,
     next_sequence: u32,
 }
 
@@ -235,25 +232,16 @@ impl McapWriter {
         data: &[u8],
         write: bool,
     ) -> anyhow::Result<()> {
-        let data: Arc<[u8]> = Arc::from(data);
-        self.inner()?.add_schema(
+        let schema = Arc::new(SchemaInfo {
             id,
-            super::sink::SchemaRec {
-                name: name.to_string(),
-                encoding: encoding.to_string(),
-                data: Arc::clone(&data),
-            },
-            write,
-        );
-        self.schemas.insert(
-            id,
-            Arc::new(SchemaInfo {
-                id,
-                name: name.to_string(),
-                encoding: encoding.to_string(),
-                data,
-            }),
-        );
+            name: name.to_string(),
+            encoding: encoding.to_string(),
+            data: Arc::from(data),
+        });
+        if write {
+            self.inner()?.schema(&schema);
+        }
+        self.schemas.insert(id, schema);
         Ok(())
     }
 
@@ -268,12 +256,13 @@ impl McapWriter {
         metadata: &BTreeMap<String, String>,
         preferred_id: Option<u16>,
     ) -> anyhow::Result<ChannelId> {
-        let same = |c: &ChannelEntry| {
-            c.topic == topic
-                && c.schema_id == schema_id
-                && c.message_encoding == message_encoding
-                && c.metadata == *metadata
+        let rec = ChannelRec {
+            schema_id,
+            topic: topic.to_string(),
+            message_encoding: message_encoding.to_string(),
+            metadata: metadata.clone(),
         };
+        let same = |c: &ChannelEntry| c.rec == rec;
         let id = match preferred_id {
             Some(id) if self.channels.get(&id).is_some_and(same) => return Ok(ChannelId(id)),
             Some(id) if !self.channels.contains_key(&id) => id,
@@ -288,47 +277,30 @@ impl McapWriter {
                     .ok_or_else(|| anyhow!("{}: too many channels", self.path.display()))?
             }
         };
-        self.register_channel(id, schema_id, topic, message_encoding, metadata, true)?;
+        self.register_channel(id, rec, true)?;
         Ok(ChannelId(id))
     }
 
     /// Puts channel `id` into the tables (and, with `write`, its record
     /// into the file).
-    fn register_channel(
-        &mut self,
-        id: u16,
-        schema_id: u16,
-        topic: &str,
-        message_encoding: &str,
-        metadata: &BTreeMap<String, String>,
-        write: bool,
-    ) -> anyhow::Result<()> {
+    fn register_channel(&mut self, id: u16, rec: ChannelRec, write: bool) -> anyhow::Result<()> {
+        let (schema_id, topic) = (rec.schema_id, &rec.topic);
         if schema_id != 0 && !self.schemas.contains_key(&schema_id) {
             bail!(
                 "{}: the channel of topic {topic} refers to schema id {schema_id}, which is not registered",
                 self.path.display()
             );
         }
-        let path = self.path.display().to_string();
-        self.inner()?
-            .add_channel(
-                id,
-                super::sink::ChannelRec {
-                    schema_id,
-                    topic: topic.to_string(),
-                    message_encoding: message_encoding.to_string(),
-                    metadata: metadata.clone(),
-                },
-                write,
-            )
-            .map_err(|e| anyhow!("{path}: cannot write the channel of topic {topic}: {e:#}"))?;
+        if write {
+            let path = self.path.display().to_string();
+            self.inner()?
+                .channel(id, &rec)
+                .map_err(|e| anyhow!("{path}: cannot write the channel of topic {topic}: {e:#}"))?;
+        }
         self.channels.insert(
             id,
             ChannelEntry {
-                topic: topic.to_string(),
-                schema_id,
-                message_encoding: message_encoding.to_string(),
-                metadata: metadata.clone(),
+                rec,
                 next_sequence: 0,
             },
         );
@@ -393,6 +365,17 @@ impl McapWriter {
                 ),
             }
         }
+        if let Some(e) = chunk
+            .entries
+            .iter()
+            .find(|e| !self.channels.contains_key(&e.channel_id))
+        {
+            bail!(
+                "{}: a copied chunk has a message on channel id {} that is not registered",
+                self.path.display(),
+                e.channel_id
+            );
+        }
         let path = self.path.display().to_string();
         self.inner()?
             .copy_chunk(chunk)
@@ -417,31 +400,22 @@ impl McapWriter {
 
     /// Channel `ch`, defined in a copied chunk, under its own id.
     fn exact_channel(&mut self, ch: &ChannelInfo) -> anyhow::Result<()> {
-        let schema_id = ch.schema.as_ref().map_or(0, |s| s.id);
+        let rec = ChannelRec {
+            schema_id: ch.schema.as_ref().map_or(0, |s| s.id),
+            topic: ch.topic.clone(),
+            message_encoding: ch.message_encoding.clone(),
+            metadata: ch.metadata.clone(),
+        };
         match self.channels.get(&ch.id) {
-            Some(c)
-                if c.topic == ch.topic
-                    && c.schema_id == schema_id
-                    && c.message_encoding == ch.message_encoding
-                    && c.metadata == ch.metadata =>
-            {
-                Ok(())
-            }
+            Some(c) if c.rec == rec => Ok(()),
             Some(c) => bail!(
                 "{}: channel id {} is taken by topic {} and cannot hold topic {} of the copied chunk",
                 self.path.display(),
                 ch.id,
-                c.topic,
+                c.rec.topic,
                 ch.topic
             ),
-            None => self.register_channel(
-                ch.id,
-                schema_id,
-                &ch.topic,
-                &ch.message_encoding,
-                &ch.metadata,
-                false,
-            ),
+            None => self.register_channel(ch.id, rec, false),
         }
     }
 
@@ -476,7 +450,7 @@ impl McapWriter {
                 anyhow!(
                     "{}: topic {} at t={} ns: cannot write the message: {e:#}",
                     self.path.display(),
-                    entry.topic,
+                    entry.rec.topic,
                     header.log_time
                 )
             })
@@ -557,8 +531,10 @@ impl McapWriter {
             .inner
             .take()
             .ok_or_else(|| anyhow!("{p}: already finished"))?;
+        let channels: Vec<(u16, &ChannelRec)> =
+            self.channels.iter().map(|(id, c)| (*id, &c.rec)).collect();
         let file = inner
-            .finish()
+            .finish(&self.schemas, &channels)
             .map_err(|e| anyhow!("{p}: cannot write the summary: {e:#}"))?
             .into_inner()
             .map_err(|e| anyhow!("{p}: cannot flush the output: {}", e.error()))?;
