@@ -148,8 +148,8 @@ impl StreamState {
         &mut self,
         channel_id: u16,
         log_time_ns: u64,
-    ) -> anyhow::Result<Arc<ChannelInfo>> {
-        let channel = self.channels.get(&channel_id).cloned().ok_or_else(|| {
+    ) -> anyhow::Result<&Arc<ChannelInfo>> {
+        let channel = self.channels.get(&channel_id).ok_or_else(|| {
             anyhow!(
                 "message at t={log_time_ns} ns refers to channel id {channel_id}, which is not defined before it"
             )
@@ -242,7 +242,7 @@ impl StreamState {
                 else {
                     bail!("message record did not parse as a message");
                 };
-                let channel = self.message_channel(header.channel_id, header.log_time)?;
+                let channel = Arc::clone(self.message_channel(header.channel_id, header.log_time)?);
                 Ok(Some(Record::Message(RawMessage {
                     channel,
                     sequence: header.sequence,
@@ -861,16 +861,16 @@ impl IndexedMessages {
 
     pub fn next_message(&mut self) -> anyhow::Result<Option<RawMessage>> {
         let mut slot = None;
-        Ok(if self.next_message_into(&mut slot)? {
-            slot
-        } else {
-            None
-        })
+        self.next_message_into(&mut slot)?;
+        Ok(slot)
     }
 
     /// Like [`IndexedMessages::next_message`], into `slot` (its buffer
-    /// reused when it holds a message): false at the end.
-    pub fn next_message_into(&mut self, slot: &mut Option<RawMessage>) -> anyhow::Result<bool> {
+    /// reused when it holds a message): the message, `None` at the end.
+    pub fn next_message_into<'a>(
+        &mut self,
+        slot: &'a mut Option<RawMessage>,
+    ) -> anyhow::Result<Option<&'a RawMessage>> {
         if self.failed {
             bail!(
                 "{}: reading already stopped on an earlier error",
@@ -878,11 +878,14 @@ impl IndexedMessages {
             );
         }
         crate::interrupt::check()?;
-        let r = self.next_inner(slot);
-        if r.is_err() {
-            self.failed = true;
+        match self.next_inner(slot) {
+            Ok(true) => Ok(slot.as_ref()),
+            Ok(false) => Ok(None),
+            Err(e) => {
+                self.failed = true;
+                Err(e)
+            }
         }
-        r
     }
 
     fn next_inner(&mut self, slot: &mut Option<RawMessage>) -> anyhow::Result<bool> {

@@ -174,7 +174,9 @@ struct AttachmentIndexRec {
 }
 
 /// Writes MCAP records to `out`, chunking messages, and keeps what the
-/// summary needs (bounded by the number of chunks, channels and metadata).
+/// summary needs besides the schemas and channels, which the writer hands
+/// to [`Sink::finish`] (bounded by the number of chunks, channels,
+/// metadata records and attachments).
 pub(crate) struct Sink<W: Write> {
     out: W,
     /// Bytes written so far (the offset of the next record).

@@ -233,11 +233,10 @@ impl Source for InputSource {
         let mut batch = Vec::with_capacity(self.batch);
         let mut more = true;
         while batch.len() < self.batch {
-            if !self.messages.next_message_into(&mut self.slot)? {
+            let Some(m) = self.messages.next_message_into(&mut self.slot)? else {
                 more = false;
                 break;
-            }
-            let Some(m) = &self.slot else { break };
+            };
             match self.check.check(m) {
                 Some(Checked::Imu {
                     t_ns,
@@ -1349,9 +1348,8 @@ fn process_once(
 ) -> Result<Attempt> {
     // The copy of every input record into the output (each chunk
     // decompressed to be checked, then written as it is) needs nothing from
-    // the filters, so it
-    // starts first and runs beside the index scan (if any) and passes 1 and
-    // 2; the /nav/* topics follow it in pass 3. The writer's calls, and so
+    // the filters, so it starts first and runs beside the index scan (if
+    // any) and passes 1 and 2; the /nav/* topics follow it in pass 3. The writer's calls, and so
     // the output bytes, are in the same order. Any early return below
     // cancels it and removes its temporary file.
     let mut copy = CopyThread::start(input, output)?;
@@ -1689,10 +1687,8 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
         slot: None,
     };
     let mut n = 0u64;
-    while src.messages.next_message_into(&mut src.slot)? {
-        if let Some(m) = &src.slot
-            && src.check.check(m).is_some()
-        {
+    while let Some(m) = src.messages.next_message_into(&mut src.slot)? {
+        if src.check.check(m).is_some() {
             n += 1;
         }
     }
