@@ -36,6 +36,9 @@ enum Command {
         /// Odometer sample rate, Hz.
         #[arg(long, default_value_t = 100.0)]
         odometer_rate_hz: f64,
+        /// Odometer wheels, equally spaced around the tool (1 to 8).
+        #[arg(long, default_value_t = 3)]
+        odometer_wheels: usize,
         /// Truth rate, Hz (default: the IMU rate; at least 10).
         #[arg(long)]
         truth_rate_hz: Option<f64>,
@@ -136,8 +139,9 @@ enum Command {
         /// gates (to see what an ungated blunder does to the solution; never for delivery).
         #[arg(long)]
         no_marker_gate: bool,
-        /// Diagnostics: keep every odometer wheel, a slipping or stuck one included
-        /// (to see what it does to the solution; never for delivery).
+        /// Diagnostics: keep every odometer wheel, a slipping or stuck one included, and
+        /// the wheels' speed where it disagrees with the INS (to see what it does to the
+        /// solution; never for delivery).
         #[arg(long)]
         no_wheel_exclusion: bool,
         /// Chainage window of the innovation statistics (/nav/innovations), m.
@@ -329,6 +333,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             marker_spacing_m,
             imu_rate_hz,
             odometer_rate_hz,
+            odometer_wheels,
             truth_rate_hz,
             seed,
             warmup_s,
@@ -370,6 +375,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 marker_spacing_m,
                 imu_rate_hz,
                 odometer_rate_hz,
+                odometer_wheels,
                 truth_rate_hz: truth_rate_hz.unwrap_or(imu_rate_hz),
                 seed,
                 perfect,

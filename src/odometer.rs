@@ -30,6 +30,8 @@ pub struct OdoStep {
     pub sigma_m: f64,
     /// Two windows in a row without a tick on any wheel: the tool stands still.
     pub still: bool,
+    /// Wheels combined in this window (≥ 1).
+    pub wheels: usize,
 }
 
 /// A wheel left out from `from_ns` to `to_ns`.
@@ -195,6 +197,7 @@ impl WheelCombiner {
             ds_m,
             sigma_m,
             still: self.still_windows >= 2,
+            wheels: used.len().max(1),
         })
     }
 

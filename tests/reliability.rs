@@ -1370,3 +1370,112 @@ fn truncated_demo_runs_equal_their_recovered_data_and_the_full_run_within_sigma(
         assert!(worst < 3.0, "{name}: {worst} sigma from the full run");
     }
 }
+
+/// A tool with a single odometer wheel (contract §2 allows any number):
+/// the simulator's stuck wheel (frozen for 180-220 m at 40-60 % of the
+/// route) has no other wheel to be told from, and read as a stop it put the
+/// solution hundreds of metres off (280-415 m on 3 km runs of seeds 1-3
+/// with `--no-wheel-exclusion`, which keeps it). By default the wheel's
+/// speed is left out while it disagrees with the INS, a warning names the
+/// stretch, and the INS carries the chainage across it.
+#[test]
+fn a_single_stuck_wheel_is_left_out_against_the_inertial_solution() {
+    let (_tmp, dir) = common::simulate(&[
+        "--length-km",
+        "3",
+        "--odometer-wheels",
+        "1",
+        "--imu-rate-hz",
+        "100",
+        "--truth-rate-hz",
+        "10",
+        "--seed",
+        "2",
+        "--marker-spacing-m",
+        "300",
+        "--warmup-s",
+        "60",
+        "--vibration-s",
+        "60",
+        "--quiet-s",
+        "660",
+    ]);
+    let errors: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("errors.json")).unwrap()).unwrap();
+    let stuck = &errors["odometer"]["stuck"];
+    let (a_m, b_m) = (
+        stuck["start_m"].as_f64().unwrap(),
+        stuck["end_m"].as_f64().unwrap(),
+    );
+    let truth = nav_states(&dir.join("truth.mcap"), "/truth/nav");
+    let at = |d: f64| *truth.iter().find(|s| s.distance_m >= d).unwrap();
+    let (ta, tb) = (at(a_m), at(b_m));
+    let survey = dir.join("markers.csv");
+    let horizontal_max = |out: &Path, extra: &[&str]| {
+        let run = dir.join("run.mcap");
+        let mut args = vec![
+            "process",
+            run.to_str().unwrap(),
+            "--markers",
+            survey.to_str().unwrap(),
+            "-q",
+            "-o",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        assert_ok(&pignav(&args));
+        let e = ok(&[
+            "evaluate",
+            out.to_str().unwrap(),
+            "--truth",
+            dir.join("truth.mcap").to_str().unwrap(),
+            "--json",
+        ]);
+        let v: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+        v["horizontal_m"]["max"].as_f64().unwrap()
+    };
+    let out = dir.join("out.nav.mcap");
+    let gated = horizontal_max(&out, &[]);
+    // The wheel's slips at bends and speed excursions (up to 1 m each in the
+    // simulator) stay in the solution, with no other wheel to leave them
+    // out: 0.3 m on this seed, 0.6-1.4 m on seeds 1 and 3; 2 m is that
+    // with room, two orders of magnitude below the stuck wheel kept.
+    assert!(gated < 2.0, "horizontal max {gated} m");
+    let kept = horizontal_max(&dir.join("kept.nav.mcap"), &["--no-wheel-exclusion"]);
+    assert!(kept > 50.0, "the stuck wheel kept: horizontal max {kept} m");
+    // The episode's warning spans the stuck stretch: the gate acts on the
+    // first 0.1 s window that reads short, and ends on the first that agrees.
+    let found = events(&out)
+        .into_iter()
+        .filter(|(_, level, text)| {
+            *level >= 3 && text.contains("odometer disagrees with the inertial solution")
+        })
+        .map(|(t, _, text)| {
+            let to: u64 = text
+                .split(" to t=")
+                .nth(1)
+                .and_then(|s| s.split(' ').next())
+                .and_then(|s| s.parse().ok())
+                .unwrap_or_else(|| panic!("no end time in {text}"));
+            (t, to)
+        })
+        .find(|&(from, to)| from < tb.timestamp_ns && to > ta.timestamp_ns)
+        .unwrap_or_else(|| panic!("no disagreement warning over {a_m:.0}-{b_m:.0} m"));
+    let s_ns = 1_000_000_000;
+    assert!(
+        found.0.abs_diff(ta.timestamp_ns) < s_ns && found.1.abs_diff(tb.timestamp_ns) < s_ns,
+        "warning {found:?} against the stuck stretch {}-{} ns",
+        ta.timestamp_ns,
+        tb.timestamp_ns
+    );
+    // The chainage over the stretch is the INS's: within 2 m of the true
+    // 180-220 m (2 % of the INS's ~1 minute of coasting).
+    let sm = smoothed(&out);
+    let chain = |t: u64| sm.iter().find(|s| s.timestamp_ns >= t).unwrap().distance_m;
+    let got = chain(tb.timestamp_ns) - chain(ta.timestamp_ns);
+    assert!(
+        (got - (b_m - a_m)).abs() < 2.0,
+        "chainage over the stuck stretch {got} m, true {} m",
+        b_m - a_m
+    );
+}

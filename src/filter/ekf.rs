@@ -75,6 +75,20 @@ const RELEVEL_WINDOW_S: f64 = 0.2;
 /// field bend at 3 m/s), read as gravity.
 const RELEVEL_TILT_SIGMA_RAD: f64 = 0.02;
 
+/// The odometer against the inertial solution: an along-track speed that
+/// differs from the INS's by more than this many σ of the innovation and by
+/// more than [`ODO_INS_MIN_DISAGREEMENT_M_S`] is a wheel that stuck or slid,
+/// not noise (with one wheel, or all of them at once, the wheel combiner
+/// has nothing to compare it with). The along-track row is then not
+/// applied; the non-holonomic rows still are. A stuck wheel at 3 m/s is
+/// ~100σ off; a slip of 10 % in a bend stays inside its bend noise.
+pub const ODO_INS_GATE_SIGMA: f64 = 5.0;
+
+/// The smallest speed disagreement the gate acts on, m/s: below it a
+/// stuck wheel is not told from a stop (the INS's own speed error after a
+/// minute of coasting is a few cm/s).
+pub const ODO_INS_MIN_DISAGREEMENT_M_S: f64 = 0.3;
+
 /// Direction of time of one filter pass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Direction {
@@ -109,6 +123,9 @@ pub struct FilterConfig {
     pub odometer: OdometerMode,
     /// With the odometer as position, also apply the non-holonomic rows.
     pub position_nhc: bool,
+    /// Leave out the odometer's along-track speed where it disagrees with the
+    /// INS ([`ODO_INS_GATE_SIGMA`]; zIV and zero velocity).
+    pub odometer_ins_gate: bool,
 }
 
 impl Default for FilterConfig {
@@ -121,6 +138,7 @@ impl Default for FilterConfig {
             gate_chi2_3dof: 16.266,
             odometer: OdometerMode::Velocity,
             position_nhc: true,
+            odometer_ins_gate: true,
         }
     }
 }
@@ -281,6 +299,14 @@ pub(crate) fn heading_linearization_variance(speed_m_s: f64, var_psi_rad2: f64) 
         0.5 * v2 * var_psi_rad2.powi(2),
         15.0 / 36.0 * v2 * var_psi_rad2.powi(3),
     )
+}
+
+/// Whether an along-track odometer innovation `y_m_s` with variance
+/// `s_m2_s2` is a disagreement of the wheels with the INS rather than noise
+/// (see [`ODO_INS_GATE_SIGMA`]).
+fn disagrees_with_ins(y_m_s: f64, s_m2_s2: f64) -> bool {
+    y_m_s.abs() > ODO_INS_MIN_DISAGREEMENT_M_S
+        && y_m_s * y_m_s > ODO_INS_GATE_SIGMA.powi(2) * s_m2_s2
 }
 
 /// One Thornton time update of S states over `dt` (see [`Ekf::covariance_step`]).
@@ -728,7 +754,49 @@ impl Ekf {
         );
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
+        let s_along = self.innovation_variance(&put_row(&h, 0), r[0]);
+        if self.cfg.odometer_ins_gate && disagrees_with_ins(y.x, s_along) {
+            // The chainage follows the INS's path over the window instead.
+            self.distance_m += sign * (v_ins_b.x.abs() * t - ds_m);
+            return self.nhc_only(&h, &r, &y, s_along).map(Some);
+        }
         self.update(&h, &r, &y, Gate::None).map(Some)
+    }
+
+    /// H P Hᵀ + r of one measurement row on the first [`N`] states.
+    fn innovation_variance(&self, h: &RowSVector<f64, N>, r: f64) -> f64 {
+        match &self.p {
+            Covariance::Velocity(p) => p.innovation_variance(h, r),
+            Covariance::Position(p) => {
+                let mut w = RowSVector::<f64, N_DR>::zeros();
+                w.fixed_columns_mut::<N>(0).copy_from(h);
+                p.innovation_variance(&w, r)
+            }
+        }
+    }
+
+    /// The odometer-velocity update without its along-track row (the wheels
+    /// disagree with the INS, see [`ODO_INS_GATE_SIGMA`]): the non-holonomic
+    /// rows 1 and 2 of (`h`, `r`, `y`) alone. The innovation returned has
+    /// all three rows, the along-track one with its variance `s_along`, and
+    /// `accepted` false (its along-track row was not applied).
+    fn nhc_only(
+        &mut self,
+        h: &SMatrix<f64, 3, N>,
+        r: &SVector<f64, 3>,
+        y: &SVector<f64, 3>,
+        s_along: f64,
+    ) -> anyhow::Result<Innovation<3>> {
+        let h2: SMatrix<f64, 2, N> = h.fixed_rows::<2>(1).into_owned();
+        let r2 = SVector::<f64, 2>::new(r[1], r[2]);
+        let y2 = SVector::<f64, 2>::new(y[1], y[2]);
+        let inn = self.update(&h2, &r2, &y2, Gate::None)?;
+        Ok(Innovation {
+            y: *y,
+            s_diag: SVector::<f64, 3>::new(s_along, inn.s_diag[0], inn.s_diag[1]),
+            nis: y.x * y.x / s_along + inn.nis,
+            accepted: false,
+        })
     }
 
     /// Odometer as position (zIII, mission brief), closing the window since
@@ -877,6 +945,7 @@ impl Ekf {
     pub fn update_zero_velocity(&mut self) -> anyhow::Result<Option<Innovation<3>>> {
         let y = self.state.vel_enu_m_s;
         let r = SVector::<f64, 3>::repeat(self.cfg.zupt_sigma_m_s.powi(2));
+        let ins_path_m = self.odo_disp_b_m.x.abs();
         self.odo_speed_m_s = 0.0;
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
@@ -884,8 +953,28 @@ impl Ekf {
         if self.relevel.is_some() {
             return Ok(None);
         }
-        self.update(&model::zero_velocity_h(), &r, &y, Gate::None)
-            .map(Some)
+        let h = model::zero_velocity_h();
+        // The wheels read still while the INS moves (a stuck wheel, see
+        // [`ODO_INS_GATE_SIGMA`]): the body's along-axis speed against zero,
+        // and only the non-holonomic rows applied, at the INS's speed.
+        let c = self.state.dcm();
+        let v_b = c.transpose() * y;
+        let hv = model::odometer_velocity_h(&c, &y, v_b.x);
+        let s_along = self.innovation_variance(&put_row(&hv, 0), r[0]);
+        if self.cfg.odometer_ins_gate && disagrees_with_ins(v_b.x, s_along) {
+            // The chainage follows the INS's path over the window.
+            self.distance_m += match self.direction {
+                Direction::Forward => ins_path_m,
+                Direction::Backward => -ins_path_m,
+            };
+            let (mu_y, mu_z) = self.odo_mis_rad;
+            let yb = v_b - v_b.x * Vector3::new(1.0, mu_z, -mu_y);
+            let nhc = self.cfg.nhc_sigma_m_s.powi(2);
+            let rb = SVector::<f64, 3>::new(r[0], nhc, nhc);
+            let yb = SVector::<f64, 3>::new(v_b.x, yb.y, yb.z);
+            return self.nhc_only(&hv, &rb, &yb, s_along).map(Some);
+        }
+        self.update(&h, &r, &y, Gate::None).map(Some)
     }
 
     /// Noise covariance (ENU, m²) of a marker fix: the survey's 1σ

@@ -587,24 +587,47 @@ struct Runner {
     /// Forward only: check-markers' record of the passes and the departure
     /// time, or why it could not be made.
     marker_passes: Option<MarkerPasses>,
+    /// An open episode of the odometer disagreeing with the INS (its
+    /// along-track speed not applied): its first and last window times and
+    /// the largest speed difference, m/s.
+    odo_ins: Option<(u64, u64, f64)>,
+}
+
+/// The event of an episode in which the wheels disagreed with the INS
+/// (`Runner::odo_ins`), `to_end` when the pass ended inside it.
+fn odo_ins_event((from_ns, to_ns, dv_m_s): (u64, u64, f64), to_end: bool) -> Event {
+    let until = if to_end {
+        "the end of the pass".to_string()
+    } else {
+        format!("t={to_ns} ns")
+    };
+    Event::warn(
+        from_ns,
+        format!(
+            "odometer disagrees with the inertial solution from t={from_ns} ns to {until} (speeds up to {dv_m_s:.2} m/s apart: a stuck or sliding wheel with none to compare it with): its along-track speed was not used, the inertial solution carried the chainage"
+        ),
+    )
 }
 
 type MarkerPasses = std::result::Result<(Vec<crate::markers::check::PassObs>, u64), String>;
 
 /// Odometer noise grows with the turn rate: in bends the wheels roll paths
 /// that differ by ±κ·r and slip (issue: slips at induction bends), so within a
-/// bend the inertial solution is trusted over the wheels. 5 % of the path at
-/// a turn rate of 0.3 rad/s and above (an induction bend at 2 m/s): a slip of
-/// up to 10 % on one wheel of three, which the bend tolerance of the wheel
-/// combiner keeps. (10 % cost 0-0.02 m of H80 on the six-run check that chose
-/// the non-holonomic noise.)
-fn odometer_bend_sigma(ds_m: f64, turn_rad: f64, window_s: f64) -> f64 {
+/// bend the inertial solution is trusted over the wheels. At a turn rate of
+/// 0.3 rad/s and above (an induction bend at 2 m/s), 15 % of the path over
+/// the `wheels` combined: a slip of up to 15 % on one of them moves their
+/// mean by 15 %/n, and the bend tolerance of the wheel combiner keeps it
+/// (5 % with three wheels; 10 % cost 0-0.02 m of H80 on the six-run check
+/// that chose the non-holonomic noise; with one wheel the simulator's bend
+/// slips reach 25 % of a short bend, and 5 % left the single-wheel run 2.6σ
+/// off at each).
+fn odometer_bend_sigma(ds_m: f64, turn_rad: f64, window_s: f64, wheels: usize) -> f64 {
     let rate = if window_s > 0.0 {
         turn_rad / window_s
     } else {
         0.0
     };
-    ds_m * 0.05 * (rate / 0.3).min(1.0)
+    ds_m * 0.05 * (3.0 / wheels.max(1) as f64) * (rate / 0.3).min(1.0)
 }
 
 impl Runner {
@@ -631,6 +654,7 @@ impl Runner {
             events: vec![],
             innovations: InnovationLog::default(),
             marker_passes: None,
+            odo_ins: None,
         }
     }
 
@@ -759,15 +783,27 @@ impl Runner {
         let nis = |inn: &Innovation<3>, i: usize| inn.y[i].powi(2) / inn.s_diag[i];
         if step.still {
             if let Some(inn) = self.ekf.update_zero_velocity()? {
-                let sum = (0..3).map(|i| nis(&inn, i)).sum();
-                self.innovations
-                    .add(Measurement::ZeroVelocity, t, d, sum, 3);
+                if inn.accepted {
+                    let sum = (0..3).map(|i| nis(&inn, i)).sum();
+                    self.innovations
+                        .add(Measurement::ZeroVelocity, t, d, sum, 3);
+                } else {
+                    self.innovations.add(
+                        Measurement::NonHolonomic,
+                        t,
+                        d,
+                        nis(&inn, 1) + nis(&inn, 2),
+                        2,
+                    );
+                }
+                self.note_odo_ins(t_ns, &inn);
             }
         } else {
             let sigma = step.sigma_m.hypot(odometer_bend_sigma(
                 step.ds_m,
                 turn,
                 ODO_WINDOW_NS as f64 * 1e-9,
+                step.wheels,
             ));
             if self.ekf.config().odometer == OdometerMode::Position {
                 if let Some(n) = self.ekf.update_odometer_position(t_ns, step.ds_m, sigma)? {
@@ -781,8 +817,11 @@ impl Runner {
                 }
             } else if let Some(inn) = self.ekf.update_odometer(step.ds_m, sigma)? {
                 let d = self.ekf.distance_m;
-                self.innovations
-                    .add(Measurement::OdometerVelocity, t, d, nis(&inn, 0), 1);
+                if inn.accepted {
+                    self.innovations
+                        .add(Measurement::OdometerVelocity, t, d, nis(&inn, 0), 1);
+                }
+                self.note_odo_ins(t_ns, &inn);
                 self.innovations.add(
                     Measurement::NonHolonomic,
                     t,
@@ -793,6 +832,34 @@ impl Runner {
             }
         }
         Ok(())
+    }
+
+    /// Opens, extends or closes (with its event) an episode of the wheels
+    /// disagreeing with the INS, by whether the odometer update at `t_ns`
+    /// had its along-track row applied.
+    fn note_odo_ins(&mut self, t_ns: u64, inn: &Innovation<3>) {
+        if inn.accepted {
+            if let Some(e) = self.odo_ins.take() {
+                self.events.push(odo_ins_event(e, false));
+            }
+            return;
+        }
+        let dv = inn.y[0].abs();
+        let e = self.odo_ins.get_or_insert((t_ns, t_ns, dv));
+        e.0 = e.0.min(t_ns);
+        e.1 = e.1.max(t_ns);
+        e.2 = e.2.max(dv);
+    }
+
+    /// Closes the pass: the wheel exclusions and the odometer–INS
+    /// disagreement still open at `t_ns` become events.
+    fn finish_events(&mut self, t_ns: u64) {
+        let open = self.odo.finish(t_ns);
+        self.events
+            .extend(open.iter().map(|e| exclusion_event(e, true)));
+        if let Some(e) = self.odo_ins.take() {
+            self.events.push(odo_ins_event(e, true));
+        }
     }
 
     fn pass(&mut self, t_ns: u64, id: &str) -> Result<()> {
@@ -1032,9 +1099,7 @@ impl Stage for ForwardStage {
             FwdPhase::Run(mut r) => {
                 r.flush_due(true)?;
                 let t = r.ekf.state.t_ns;
-                let open = r.odo.finish(t);
-                r.events
-                    .extend(open.iter().map(|e| exclusion_event(e, true)));
+                r.finish_events(t);
                 r.marker_passes = Some(match self.marker_check.take() {
                     Some(st) => st.finish(&self.input).map_err(|e| format!("{e:#}")),
                     None => Err(self
@@ -1128,10 +1193,7 @@ impl Stage for BackwardStage {
         let mut runner = self.runner.take().context("backward pass finished twice")?;
         runner.flush_due(true)?;
         let t = runner.ekf.state.t_ns;
-        let open = runner.odo.finish(t);
-        runner
-            .events
-            .extend(open.iter().map(|e| exclusion_event(e, true)));
+        runner.finish_events(t);
         out.emit(vec![PassOut::Done { runner }])?;
         Ok(())
     }
@@ -1419,6 +1481,8 @@ fn process_once(
     let mut cfg = FilterConfig {
         class: SensorClass::default(),
         odometer: opts.odometer,
+        // `--no-wheel-exclusion` keeps every wheel's reading, against the INS too.
+        odometer_ins_gate: opts.wheel_exclusion,
         ..FilterConfig::default()
     };
     if !opts.marker_gate {
