@@ -84,10 +84,18 @@ const RELEVEL_TILT_SIGMA_RAD: f64 = 0.02;
 /// ~100σ off; a slip of 10 % in a bend stays inside its bend noise.
 pub const ODO_INS_GATE_SIGMA: f64 = 5.0;
 
-/// The smallest speed disagreement the gate acts on, m/s: below it a
-/// stuck wheel is not told from a stop (the INS's own speed error after a
-/// minute of coasting is a few cm/s).
+/// The smallest speed disagreement the gate acts on while the wheels
+/// turn, m/s: below it a slip is the odometer noise's to cover.
 pub const ODO_INS_MIN_DISAGREEMENT_M_S: f64 = 0.3;
+
+/// The same for a zero-velocity update after another one, m/s: a tool
+/// stopped in truth leaves the INS a few mm/s 0.1 s after the last one
+/// held it, while one pulling away from a stall on a stuck wheel gains
+/// 0.1-0.3 m/s in every window. The first one of a still stretch has the
+/// floor [`ODO_INS_MIN_DISAGREEMENT_M_S`]: an INS that coasted through a
+/// stuck wheel into a stop may be off by 0.1-0.2 m/s there, more than its
+/// σ says, and must still take the stop.
+pub const ZUPT_INS_MIN_DISAGREEMENT_M_S: f64 = 0.02;
 
 /// Direction of time of one filter pass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -235,6 +243,9 @@ pub struct Ekf {
     relevel: Option<(Vector3<f64>, f64)>,
     relevel_pending_window: bool,
     odo_speed_m_s: f64,
+    /// The last odometer window was a zero-velocity one (see
+    /// [`ZUPT_INS_MIN_DISAGREEMENT_M_S`]).
+    after_zupt: bool,
 }
 
 fn put_row<const M: usize, const S: usize>(h: &SMatrix<f64, M, S>, i: usize) -> RowSVector<f64, S> {
@@ -303,10 +314,9 @@ pub(crate) fn heading_linearization_variance(speed_m_s: f64, var_psi_rad2: f64) 
 
 /// Whether an along-track odometer innovation `y_m_s` with variance
 /// `s_m2_s2` is a disagreement of the wheels with the INS rather than noise
-/// (see [`ODO_INS_GATE_SIGMA`]).
-fn disagrees_with_ins(y_m_s: f64, s_m2_s2: f64) -> bool {
-    y_m_s.abs() > ODO_INS_MIN_DISAGREEMENT_M_S
-        && y_m_s * y_m_s > ODO_INS_GATE_SIGMA.powi(2) * s_m2_s2
+/// (see [`ODO_INS_GATE_SIGMA`]), at least `min_m_s` apart.
+fn disagrees_with_ins(y_m_s: f64, s_m2_s2: f64, min_m_s: f64) -> bool {
+    y_m_s.abs() > min_m_s && y_m_s * y_m_s > ODO_INS_GATE_SIGMA.powi(2) * s_m2_s2
 }
 
 /// One Thornton time update of S states over `dt` (see [`Ekf::covariance_step`]).
@@ -425,6 +435,7 @@ impl Ekf {
             relevel: None,
             relevel_pending_window: false,
             odo_speed_m_s: 0.0,
+            after_zupt: false,
         })
     }
 
@@ -733,6 +744,7 @@ impl Ekf {
             Direction::Forward => 1.0,
             Direction::Backward => -1.0,
         };
+        self.after_zupt = false;
         self.distance_m += sign * ds_m;
         let speed = ds_m / (1.0 + self.odo_scale) / t;
         self.odo_speed_m_s = speed;
@@ -755,7 +767,9 @@ impl Ekf {
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
         let s_along = self.innovation_variance(&put_row(&h, 0), r[0]);
-        if self.cfg.odometer_ins_gate && disagrees_with_ins(y.x, s_along) {
+        if self.cfg.odometer_ins_gate
+            && disagrees_with_ins(y.x, s_along, ODO_INS_MIN_DISAGREEMENT_M_S)
+        {
             // The chainage follows the INS's path over the window instead.
             self.distance_m += sign * (v_ins_b.x.abs() * t - ds_m);
             return self.nhc_only(&h, &r, &y, s_along).map(Some);
@@ -824,6 +838,7 @@ impl Ekf {
             Direction::Forward => 1.0,
             Direction::Backward => -1.0,
         };
+        self.after_zupt = false;
         self.distance_m += sign * ds_m;
         let ds_c = ds_m / (1.0 + self.odo_scale);
         let axis_n = self.odo_axis_n / t;
@@ -961,7 +976,17 @@ impl Ekf {
         let v_b = c.transpose() * y;
         let hv = model::odometer_velocity_h(&c, &y, v_b.x);
         let s_along = self.innovation_variance(&put_row(&hv, 0), r[0]);
-        if self.cfg.odometer_ins_gate && disagrees_with_ins(v_b.x, s_along) {
+        if self.cfg.odometer_ins_gate
+            && disagrees_with_ins(
+                v_b.x,
+                s_along,
+                if std::mem::replace(&mut self.after_zupt, true) {
+                    ZUPT_INS_MIN_DISAGREEMENT_M_S
+                } else {
+                    ODO_INS_MIN_DISAGREEMENT_M_S
+                },
+            )
+        {
             // The chainage follows the INS's path over the window.
             self.distance_m += match self.direction {
                 Direction::Forward => ins_path_m,

@@ -591,6 +591,8 @@ struct Runner {
     /// along-track speed not applied): its first and last window times and
     /// the largest speed difference, m/s.
     odo_ins: Option<(u64, u64, f64)>,
+    /// The INS's speed at the previous odometer window's close, m/s.
+    odo_prev_speed_m_s: Option<f64>,
 }
 
 /// The event of an episode in which the wheels disagreed with the INS
@@ -630,6 +632,22 @@ fn odometer_bend_sigma(ds_m: f64, turn_rad: f64, window_s: f64, wheels: usize) -
     ds_m * 0.05 * (3.0 / wheels.max(1) as f64) * (rate / 0.3).min(1.0)
 }
 
+/// A single wheel's noise grows with the tool's acceleration: a wheel slips
+/// when the tool speeds up hard (issue: slips at the speed excursions after
+/// stalls, 1-2.6 m/s² out of a stall), and with one wheel there is no other
+/// to leave it out against, so the INS's own accelerometers carry the
+/// along-track motion over those seconds: 15 % of the path at 1 m/s² and
+/// above, in proportion below. With two or more wheels the wheel combiner
+/// leaves a slipping one out, and this noise (5 % with three wheels, also
+/// from 0.3 m/s² on only) lost the 6000 m runs 0.02-0.05 m of H80
+/// (BENCHMARKS.md, session 9): none then.
+fn odometer_traction_sigma(ds_m: f64, accel_m_s2: f64, wheels: usize) -> f64 {
+    if wheels > 1 {
+        return 0.0;
+    }
+    ds_m * 0.15 * accel_m_s2.min(1.0)
+}
+
 impl Runner {
     fn new(
         ekf: Ekf,
@@ -655,6 +673,7 @@ impl Runner {
             innovations: InnovationLog::default(),
             marker_passes: None,
             odo_ins: None,
+            odo_prev_speed_m_s: None,
         }
     }
 
@@ -778,6 +797,11 @@ impl Runner {
             return Ok(());
         }
         let turn = std::mem::take(&mut self.turn_rad);
+        let speed = self.ekf.state.vel_enu_m_s.norm();
+        let accel_m_s2 = self
+            .odo_prev_speed_m_s
+            .replace(speed)
+            .map_or(0.0, |v| (speed - v).abs() / (ODO_WINDOW_NS as f64 * 1e-9));
         let (t, d) = (self.ekf.state.t_ns, self.ekf.distance_m);
         // Per-component NIS ν²/S (E = 1 each for a consistent filter).
         let nis = |inn: &Innovation<3>, i: usize| inn.y[i].powi(2) / inn.s_diag[i];
@@ -799,12 +823,15 @@ impl Runner {
                 self.note_odo_ins(t_ns, &inn);
             }
         } else {
-            let sigma = step.sigma_m.hypot(odometer_bend_sigma(
-                step.ds_m,
-                turn,
-                ODO_WINDOW_NS as f64 * 1e-9,
-                step.wheels,
-            ));
+            let sigma = step
+                .sigma_m
+                .hypot(odometer_bend_sigma(
+                    step.ds_m,
+                    turn,
+                    ODO_WINDOW_NS as f64 * 1e-9,
+                    step.wheels,
+                ))
+                .hypot(odometer_traction_sigma(step.ds_m, accel_m_s2, step.wheels));
             if self.ekf.config().odometer == OdometerMode::Position {
                 if let Some(n) = self.ekf.update_odometer_position(t_ns, step.ds_m, sigma)? {
                     let d = self.ekf.distance_m;
