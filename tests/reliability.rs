@@ -48,9 +48,13 @@ fn survey() -> PathBuf {
     base().join("markers.csv")
 }
 
-/// `pignav process IN --markers SURVEY -q -o OUT [extra]`.
+/// `pignav process IN --markers SURVEY -q -o OUT [extra]` on the base run's survey.
 fn process(input: &Path, out: &Path, extra: &[&str]) -> Output {
-    let s = survey();
+    process_with(input, &survey(), out, extra)
+}
+
+/// `pignav process IN --markers SURVEY -q -o OUT [extra]`.
+fn process_with(input: &Path, s: &Path, out: &Path, extra: &[&str]) -> Output {
     let mut args = vec![
         "process",
         input.to_str().unwrap(),
@@ -1412,18 +1416,7 @@ fn a_single_stuck_wheel_is_left_out_against_the_inertial_solution() {
     let (ta, tb) = (at(a_m), at(b_m));
     let survey = dir.join("markers.csv");
     let horizontal_max = |out: &Path, extra: &[&str]| {
-        let run = dir.join("run.mcap");
-        let mut args = vec![
-            "process",
-            run.to_str().unwrap(),
-            "--markers",
-            survey.to_str().unwrap(),
-            "-q",
-            "-o",
-            out.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        assert_ok(&pignav(&args));
+        assert_ok(&process_with(&dir.join("run.mcap"), &survey, out, extra));
         let e = ok(&[
             "evaluate",
             out.to_str().unwrap(),
@@ -1437,9 +1430,10 @@ fn a_single_stuck_wheel_is_left_out_against_the_inertial_solution() {
     let out = dir.join("out.nav.mcap");
     let gated = horizontal_max(&out, &[]);
     // The wheel's slips at bends and speed excursions (up to 1 m each in the
-    // simulator) stay in the solution, with no other wheel to leave them
-    // out: 0.3 m on this seed, 0.6-1.4 m on seeds 1 and 3; 2 m is that
-    // with room, two orders of magnitude below the stuck wheel kept.
+    // simulator) stay in part, with no other wheel to leave them out: 0.33 m
+    // on this seed, 0.16-0.27 m on seeds 1 and 3 (0.3-1.4 m before the
+    // single wheel's acceleration noise); 2 m is that with room, two orders
+    // of magnitude below the stuck wheel kept.
     assert!(gated < 2.0, "horizontal max {gated} m");
     let kept = horizontal_max(&dir.join("kept.nav.mcap"), &["--no-wheel-exclusion"]);
     assert!(kept > 50.0, "the stuck wheel kept: horizontal max {kept} m");
