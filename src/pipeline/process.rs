@@ -639,7 +639,7 @@ fn odometer_bend_sigma(ds_m: f64, turn_rad: f64, window_s: f64, wheels: usize) -
 /// along-track motion over those seconds: 15 % of the path at 1 m/s² and
 /// above, in proportion below. With two or more wheels the wheel combiner
 /// leaves a slipping one out, and this noise (5 % with three wheels, also
-/// from 0.3 m/s² on only) lost the 6000 m runs 0.02-0.05 m of H80
+/// from 0.3 m/s² on only) lost the 6000 m runs 0.02-0.06 m of H80
 /// (BENCHMARKS.md, session 9): none then.
 fn odometer_traction_sigma(ds_m: f64, accel_m_s2: f64, wheels: usize) -> f64 {
     if wheels > 1 {
