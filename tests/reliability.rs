@@ -14,30 +14,32 @@ use foxglove::messages::Log;
 use pignav::io::{IndexedMessages, Order, read_summary, scan};
 use pignav::msg::{MarkerResidual, NavState};
 
+/// Simulates a run at 100 Hz (truth 10 Hz) with markers every 300 m and a
+/// short launch trap (1 min warm-up and vibration, 11 min quiet), `args` added.
+fn short_run(args: &[&str]) -> (tempfile::TempDir, PathBuf) {
+    let mut all = vec![
+        "--imu-rate-hz",
+        "100",
+        "--truth-rate-hz",
+        "10",
+        "--marker-spacing-m",
+        "300",
+        "--warmup-s",
+        "60",
+        "--vibration-s",
+        "60",
+        "--quiet-s",
+        "660",
+    ];
+    all.extend_from_slice(args);
+    common::simulate(&all)
+}
+
 /// A 1 km run at 100 Hz with a short launch trap, made once.
 fn base() -> &'static Path {
     static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    &DIR.get_or_init(|| {
-        common::simulate(&[
-            "--length-km",
-            "1",
-            "--imu-rate-hz",
-            "100",
-            "--truth-rate-hz",
-            "10",
-            "--seed",
-            "9",
-            "--marker-spacing-m",
-            "300",
-            "--warmup-s",
-            "60",
-            "--vibration-s",
-            "60",
-            "--quiet-s",
-            "660",
-        ])
-    })
-    .1
+    &DIR.get_or_init(|| short_run(&["--length-km", "1", "--seed", "9"]))
+        .1
 }
 
 fn run() -> PathBuf {
@@ -1384,26 +1386,7 @@ fn truncated_demo_runs_equal_their_recovered_data_and_the_full_run_within_sigma(
 /// stretch, and the INS carries the chainage across it.
 #[test]
 fn a_single_stuck_wheel_is_left_out_against_the_inertial_solution() {
-    let (_tmp, dir) = common::simulate(&[
-        "--length-km",
-        "3",
-        "--odometer-wheels",
-        "1",
-        "--imu-rate-hz",
-        "100",
-        "--truth-rate-hz",
-        "10",
-        "--seed",
-        "2",
-        "--marker-spacing-m",
-        "300",
-        "--warmup-s",
-        "60",
-        "--vibration-s",
-        "60",
-        "--quiet-s",
-        "660",
-    ]);
+    let (_tmp, dir) = short_run(&["--length-km", "3", "--odometer-wheels", "1", "--seed", "2"]);
     let errors: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("errors.json")).unwrap()).unwrap();
     let stuck = &errors["odometer"]["stuck"];
