@@ -438,7 +438,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if !quiet {
                 eprintln!(
                     "process: aligned roll {:.4} deg, pitch {:.4} deg, heading {:.4} deg ({}); \
-                     {} epochs, {:.3} km, markers used {}, rejected {}, {} warnings -> {}",
+                     {} epochs, {:.3} km, markers used {}, rejected {}, wheel exclusions {}, \
+                     IMU gaps bridged {} ({:.1} s), {} warnings -> {}",
                     s.alignment.roll_deg,
                     s.alignment.pitch_deg,
                     s.alignment.heading_deg,
@@ -447,6 +448,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     s.distance_m / 1000.0,
                     s.markers_used,
                     s.markers_rejected,
+                    s.wheel_exclusions,
+                    s.imu_gaps_bridged,
+                    s.imu_gap_s,
                     s.warnings,
                     s.output.display()
                 );

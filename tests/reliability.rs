@@ -828,6 +828,16 @@ fn imu_gaps_of_one_sample_to_a_minute_are_reported_and_bridged() {
         nav.last().unwrap().timestamp_ns,
         clean.last().unwrap().timestamp_ns
     );
+    // The quality summary counts both gaps and their length: the 60 s one
+    // and one 0.01 s sample interval, to a sample interval (0.01 s) each.
+    let meta = pignav::io::read_metadata(&out, "pignav.processing")
+        .unwrap()
+        .unwrap();
+    let g = &meta["imu_gaps_bridged"];
+    let (n, rest) = g.split_once(" (").unwrap();
+    let total_s: f64 = rest.trim_end_matches(" s)").parse().unwrap();
+    assert_eq!(n, "2", "{g}");
+    assert!((total_s - 60.01).abs() < 0.02, "{g}");
 }
 
 /// The base run with a 60 s IMU gap 40 s after departure (the wheels keep
@@ -1418,8 +1428,19 @@ fn a_single_stuck_wheel_is_left_out_against_the_inertial_solution() {
     // single wheel's acceleration noise); 2 m is that with room, two orders
     // of magnitude below the stuck wheel kept.
     assert!(gated < 2.0, "horizontal max {gated} m");
-    let kept = horizontal_max(&dir.join("kept.nav.mcap"), &["--no-wheel-exclusion"]);
+    let kept_out = dir.join("kept.nav.mcap");
+    let kept = horizontal_max(&kept_out, &["--no-wheel-exclusion"]);
     assert!(kept > 50.0, "the stuck wheel kept: horizontal max {kept} m");
+    // The quality summary counts the episodes left out; none when kept.
+    let exclusions = |out: &Path| -> usize {
+        pignav::io::read_metadata(out, "pignav.processing")
+            .unwrap()
+            .unwrap()["wheel_exclusions"]
+            .parse()
+            .unwrap()
+    };
+    assert!(exclusions(&out) >= 1);
+    assert_eq!(exclusions(&kept_out), 0);
     // The episode's warning spans the stuck stretch: the gate acts on the
     // first 0.1 s window that reads short, and ends on the first that agrees.
     let found = events(&out)

@@ -136,6 +136,12 @@ pub struct ProcessSummary {
     pub crossval: Vec<CrossValClass>,
     /// Forward/backward separation of the run.
     pub quality: SeparationQuality,
+    /// Episodes of an odometer wheel left out (the wheel combiner's, and the
+    /// wheels' speed against the INS), forward pass.
+    pub wheel_exclusions: usize,
+    /// IMU gaps bridged on the wheels and their total length, s.
+    pub imu_gaps_bridged: usize,
+    pub imu_gap_s: f64,
     /// Innovation consistency per measurement type (/nav/innovations).
     pub innovations: Vec<super::innovations::Consistency>,
     /// Where the time went (`--stats`; never written to the output).
@@ -593,6 +599,11 @@ struct Runner {
     odo_ins: Option<(u64, u64, f64)>,
     /// The INS's speed at the previous odometer window's close, m/s.
     odo_prev_speed_m_s: Option<f64>,
+    /// Episodes of a wheel left out, by the wheel combiner or against the
+    /// INS, ended so far (the quality summary).
+    wheel_exclusions: usize,
+    /// IMU gaps bridged and their total length, s (forward: the quality summary).
+    imu_gaps: (usize, f64),
 }
 
 /// The event of an episode in which the wheels disagreed with the INS
@@ -674,6 +685,8 @@ impl Runner {
             marker_passes: None,
             odo_ins: None,
             odo_prev_speed_m_s: None,
+            wheel_exclusions: 0,
+            imu_gaps: (0, 0.0),
         }
     }
 
@@ -732,6 +745,8 @@ impl Runner {
                 // An IMU gap (the sample starts after the state time): bridge it.
                 let start_ns = cur.t_ns.saturating_sub(dt_ns);
                 if start_ns > self.ekf.state.t_ns + dt_ns / 2 {
+                    self.imu_gaps.0 += 1;
+                    self.imu_gaps.1 += (start_ns - self.ekf.state.t_ns) as f64 * 1e-9;
                     self.bridge_to(start_ns)?;
                     self.pending = None;
                 }
@@ -788,6 +803,7 @@ impl Runner {
     fn odometer(&mut self, t_ns: u64, ticks: &[i64]) -> Result<()> {
         let mut ended = vec![];
         let step = self.odo.feed(t_ns, ticks, self.turn_rad, &mut ended);
+        self.wheel_exclusions += ended.len();
         self.events
             .extend(ended.iter().map(|e| exclusion_event(e, false)));
         let Some(step) = step else {
@@ -867,6 +883,7 @@ impl Runner {
     fn note_odo_ins(&mut self, t_ns: u64, inn: &Innovation<3>) {
         if inn.accepted {
             if let Some(e) = self.odo_ins.take() {
+                self.wheel_exclusions += 1;
                 self.events.push(odo_ins_event(e, false));
             }
             return;
@@ -882,9 +899,11 @@ impl Runner {
     /// disagreement still open at `t_ns` become events.
     fn finish_events(&mut self, t_ns: u64) {
         let open = self.odo.finish(t_ns);
+        self.wheel_exclusions += open.len();
         self.events
             .extend(open.iter().map(|e| exclusion_event(e, true)));
         if let Some(e) = self.odo_ins.take() {
+            self.wheel_exclusions += 1;
             self.events.push(odo_ins_event(e, true));
         }
     }
@@ -2497,6 +2516,14 @@ fn write_output(
     meta.insert("alignment".to_string(), serde_json::to_string(alignment)?);
     meta.insert("markers_used".to_string(), used_count.to_string());
     meta.insert("markers_rejected".to_string(), rejected_count.to_string());
+    meta.insert(
+        "wheel_exclusions".to_string(),
+        fwd_done.wheel_exclusions.to_string(),
+    );
+    meta.insert(
+        "imu_gaps_bridged".to_string(),
+        format!("{} ({:.3} s)", fwd_done.imu_gaps.0, fwd_done.imu_gaps.1),
+    );
     let quality = sep_stats.finish();
     meta.insert("quality".to_string(), serde_json::to_string(&quality)?);
     meta.insert(
@@ -2516,6 +2543,9 @@ fn write_output(
         distance_m: last_point.map(|p| p.distance_m).unwrap_or(0.0),
         markers_used: used_count,
         markers_rejected: rejected_count,
+        wheel_exclusions: fwd_done.wheel_exclusions,
+        imu_gaps_bridged: fwd_done.imu_gaps.0,
+        imu_gap_s: fwd_done.imu_gaps.1,
         warnings,
         input_faults: input_events.iter().filter(|e| e.level >= 3).count(),
         crossval: crossval.classes,

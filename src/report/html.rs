@@ -730,6 +730,8 @@ pub fn render(d: &ReportData) -> String {
         "calibration",
         "markers_used",
         "markers_rejected",
+        "wheel_exclusions",
+        "imu_gaps_bridged",
     ] {
         if let Some(v) = get(k) {
             row(k, v.clone());
