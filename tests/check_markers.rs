@@ -16,7 +16,7 @@ use serde_json::Value;
 fn run_dir() -> &'static Path {
     static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
     &DIR.get_or_init(|| {
-        common::simulate(&[
+        common::simulate_short(&[
             "--length-km",
             "4",
             "--marker-spacing-m",
@@ -25,12 +25,6 @@ fn run_dir() -> &'static Path {
             "100",
             "--seed",
             "5",
-            "--warmup-s",
-            "60",
-            "--vibration-s",
-            "60",
-            "--quiet-s",
-            "660",
         ])
     })
     .1

@@ -24,15 +24,9 @@ fn short_run(args: &[&str]) -> (tempfile::TempDir, PathBuf) {
         "10",
         "--marker-spacing-m",
         "300",
-        "--warmup-s",
-        "60",
-        "--vibration-s",
-        "60",
-        "--quiet-s",
-        "660",
     ];
     all.extend_from_slice(args);
-    common::simulate(&all)
+    common::simulate_short(&all)
 }
 
 /// A 1 km run at 100 Hz with a short launch trap, made once.

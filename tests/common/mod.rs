@@ -34,23 +34,35 @@ pub fn simulate(args: &[&str]) -> (tempfile::TempDir, PathBuf) {
     (tmp, dir)
 }
 
+/// `simulate` options of a short launch trap: 1 min of warm-up and of
+/// vibration, 11 min of quiet (enough for the alignment's 10 min window).
+pub const SHORT_TRAP: [&str; 6] = [
+    "--warmup-s",
+    "60",
+    "--vibration-s",
+    "60",
+    "--quiet-s",
+    "660",
+];
+
+/// Simulates a run with a short launch trap ([`SHORT_TRAP`]) and `args`.
+pub fn simulate_short(args: &[&str]) -> (tempfile::TempDir, PathBuf) {
+    let mut all = SHORT_TRAP.to_vec();
+    all.extend_from_slice(args);
+    simulate(&all)
+}
+
 /// A short simulated run shared by the tests of one test binary.
 pub fn small_run() -> &'static Path {
     static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
     &DIR.get_or_init(|| {
-        simulate(&[
+        simulate_short(&[
             "--length-km",
             "1",
             "--seed",
             "3",
             "--marker-spacing-m",
             "300",
-            "--warmup-s",
-            "60",
-            "--vibration-s",
-            "60",
-            "--quiet-s",
-            "660",
         ])
     })
     .1
