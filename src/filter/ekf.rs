@@ -312,13 +312,6 @@ pub(crate) fn heading_linearization_variance(speed_m_s: f64, var_psi_rad2: f64) 
     )
 }
 
-/// Whether an along-track odometer innovation `y_m_s` with variance
-/// `s_m2_s2` is a disagreement of the wheels with the INS rather than noise
-/// (see [`ODO_INS_GATE_SIGMA`]), at least `min_m_s` apart.
-fn disagrees_with_ins(y_m_s: f64, s_m2_s2: f64, min_m_s: f64) -> bool {
-    y_m_s.abs() > min_m_s && y_m_s * y_m_s > ODO_INS_GATE_SIGMA.powi(2) * s_m2_s2
-}
-
 /// One Thornton time update of S states over `dt` (see [`Ekf::covariance_step`]).
 fn time_step<const S: usize>(
     p: &mut UdCovariance<S>,
@@ -766,9 +759,8 @@ impl Ekf {
         );
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
-        let s_along = self.innovation_variance(&put_row(&h, 0), r[0]);
-        if self.cfg.odometer_ins_gate
-            && disagrees_with_ins(y.x, s_along, ODO_INS_MIN_DISAGREEMENT_M_S)
+        if let Some((s_along, _)) =
+            self.ins_disagreement(y.x, ODO_INS_MIN_DISAGREEMENT_M_S, r[0], || h)
         {
             // The chainage follows the INS's path over the window instead.
             self.distance_m += sign * (v_ins_b.x.abs() * t - ds_m);
@@ -777,16 +769,29 @@ impl Ekf {
         self.update(&h, &r, &y, Gate::None).map(Some)
     }
 
-    /// H P Hᵀ + r of one measurement row on the first [`N`] states.
-    fn innovation_variance(&self, h: &RowSVector<f64, N>, r: f64) -> f64 {
-        match &self.p {
-            Covariance::Velocity(p) => p.innovation_variance(h, r),
-            Covariance::Position(p) => {
-                let mut w = RowSVector::<f64, N_DR>::zeros();
-                w.fixed_columns_mut::<N>(0).copy_from(h);
-                p.innovation_variance(&w, r)
-            }
+    /// Whether the along-track innovation `y_m_s` of the odometer rows `h`
+    /// (row 0 along the axis, with noise variance `r0`) is the wheels
+    /// disagreeing with the INS rather than noise (see
+    /// [`ODO_INS_GATE_SIGMA`]): at least `min_m_s` and 5σ of its innovation
+    /// variance H P Hᵀ + r0, which it then returns. The rows and the variance
+    /// are formed only past `min_m_s` (most windows stop there).
+    fn ins_disagreement(
+        &self,
+        y_m_s: f64,
+        min_m_s: f64,
+        r0: f64,
+        h: impl FnOnce() -> SMatrix<f64, 3, N>,
+    ) -> Option<(f64, SMatrix<f64, 3, N>)> {
+        if !self.cfg.odometer_ins_gate || y_m_s.abs() <= min_m_s {
+            return None;
         }
+        let h = h();
+        let row = put_row(&h, 0);
+        let s = match &self.p {
+            Covariance::Velocity(p) => p.innovation_variance(&row, r0),
+            Covariance::Position(p) => p.innovation_variance(&model::widen(&row), r0),
+        };
+        (y_m_s * y_m_s > ODO_INS_GATE_SIGMA.powi(2) * s).then_some((s, h))
     }
 
     /// The odometer-velocity update without its along-track row (the wheels
@@ -968,25 +973,19 @@ impl Ekf {
         if self.relevel.is_some() {
             return Ok(None);
         }
-        let h = model::zero_velocity_h();
         // The wheels read still while the INS moves (a stuck wheel, see
         // [`ODO_INS_GATE_SIGMA`]): the body's along-axis speed against zero,
         // and only the non-holonomic rows applied, at the INS's speed.
+        let floor_m_s = if std::mem::replace(&mut self.after_zupt, true) {
+            ZUPT_INS_MIN_DISAGREEMENT_M_S
+        } else {
+            ODO_INS_MIN_DISAGREEMENT_M_S
+        };
         let c = self.state.dcm();
         let v_b = c.transpose() * y;
-        let hv = model::odometer_velocity_h(&c, &y, v_b.x);
-        let s_along = self.innovation_variance(&put_row(&hv, 0), r[0]);
-        if self.cfg.odometer_ins_gate
-            && disagrees_with_ins(
-                v_b.x,
-                s_along,
-                if std::mem::replace(&mut self.after_zupt, true) {
-                    ZUPT_INS_MIN_DISAGREEMENT_M_S
-                } else {
-                    ODO_INS_MIN_DISAGREEMENT_M_S
-                },
-            )
-        {
+        if let Some((s_along, hv)) = self.ins_disagreement(v_b.x, floor_m_s, r[0], || {
+            model::odometer_velocity_h(&c, &y, v_b.x)
+        }) {
             // The chainage follows the INS's path over the window.
             self.distance_m += match self.direction {
                 Direction::Forward => ins_path_m,
@@ -999,7 +998,8 @@ impl Ekf {
             let yb = SVector::<f64, 3>::new(v_b.x, yb.y, yb.z);
             return self.nhc_only(&hv, &rb, &yb, s_along).map(Some);
         }
-        self.update(&h, &r, &y, Gate::None).map(Some)
+        self.update(&model::zero_velocity_h(), &r, &y, Gate::None)
+            .map(Some)
     }
 
     /// Noise covariance (ENU, m²) of a marker fix: the survey's 1σ
