@@ -836,7 +836,7 @@ impl Runner {
                         2,
                     );
                 }
-                self.note_odo_ins(t_ns, &inn);
+                self.note_odo_ins(t_ns, inn.accepted, inn.y[0].abs());
             }
         } else {
             let sigma = step
@@ -850,6 +850,9 @@ impl Runner {
                 .hypot(odometer_traction_sigma(step.ds_m, accel_m_s2, step.wheels));
             if self.ekf.config().odometer == OdometerMode::Position {
                 if let Some(n) = self.ekf.update_odometer_position(t_ns, step.ds_m, sigma)? {
+                    // The wheels' path applied again: a disagreement episode
+                    // opened by a zero-velocity update ends here.
+                    self.note_odo_ins(t_ns, true, 0.0);
                     let d = self.ekf.distance_m;
                     let m = Measurement::OdometerPosition;
                     self.innovations.add(m, t, d, n.position, 3);
@@ -864,7 +867,7 @@ impl Runner {
                     self.innovations
                         .add(Measurement::OdometerVelocity, t, d, nis(&inn, 0), 1);
                 }
-                self.note_odo_ins(t_ns, &inn);
+                self.note_odo_ins(t_ns, inn.accepted, inn.y[0].abs());
                 self.innovations.add(
                     Measurement::NonHolonomic,
                     t,
@@ -879,16 +882,15 @@ impl Runner {
 
     /// Opens, extends or closes (with its event) an episode of the wheels
     /// disagreeing with the INS, by whether the odometer update at `t_ns`
-    /// had its along-track row applied.
-    fn note_odo_ins(&mut self, t_ns: u64, inn: &Innovation<3>) {
-        if inn.accepted {
+    /// had its along-track row `applied` (else `dv` m/s apart).
+    fn note_odo_ins(&mut self, t_ns: u64, applied: bool, dv: f64) {
+        if applied {
             if let Some(e) = self.odo_ins.take() {
                 self.wheel_exclusions += 1;
                 self.events.push(odo_ins_event(e, false));
             }
             return;
         }
-        let dv = inn.y[0].abs();
         let e = self.odo_ins.get_or_insert((t_ns, t_ns, dv));
         e.0 = e.0.min(t_ns);
         e.1 = e.1.max(t_ns);
