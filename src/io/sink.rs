@@ -187,7 +187,15 @@ pub(crate) struct Sink<W: Write> {
     compression: Compression,
     /// The level as given (lz4: 0 is its fast default).
     level: u32,
-    zstd: Option<zstd::bulk::Compressor<'static>>,
+    /// zstd chunks filled by messages are compressed on this thread while
+    /// the next chunk fills (one in flight; `pending` its time range and
+    /// message index): `process`'s pass 3 fills chunks on one core and
+    /// compresses them on the other. Written in order, so the bytes are
+    /// those of compressing in place.
+    worker: Option<ZstdWorker>,
+    pending: Option<(Option<(u64, u64)>, MessageIndex)>,
+    /// A chunk buffer back from the worker, for the next chunk.
+    spare: Vec<u8>,
     /// The open chunk: its uncompressed records, time range, per channel
     /// the (log time, offset) of its messages.
     chunk: Vec<u8>,
@@ -210,6 +218,68 @@ fn widen(r: &mut Option<(u64, u64)>, t: u64) {
     });
 }
 
+/// A chunk's messages per channel: (log time, offset in the chunk).
+type MessageIndex = BTreeMap<u16, Vec<(u64, u64)>>;
+
+/// A compressed chunk: its uncompressed bytes, the compressed ones, the CRC
+/// of the uncompressed.
+type Compressed = (Vec<u8>, Vec<u8>, u32);
+
+/// A zstd compression thread: chunks in, (chunk, compressed, CRC of the
+/// chunk) out, in order.
+struct ZstdWorker {
+    jobs: crossbeam_channel::Sender<(Vec<u8>, Vec<u8>)>,
+    done: crossbeam_channel::Receiver<anyhow::Result<Compressed>>,
+    handle: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ZstdWorker {
+    fn start(level: i32) -> anyhow::Result<Self> {
+        let mut z =
+            zstd::bulk::Compressor::new(level).context("cannot start the zstd compressor")?;
+        let (jobs, rx) = crossbeam_channel::bounded::<(Vec<u8>, Vec<u8>)>(1);
+        let (tx, done) = crossbeam_channel::bounded(1);
+        let handle = std::thread::Builder::new()
+            .name("pignav-zstd".into())
+            .spawn(move || {
+                for (chunk, mut compressed) in rx {
+                    compressed.clear();
+                    compressed.reserve(zstd::zstd_safe::compress_bound(chunk.len()));
+                    let r = z
+                        .compress_to_buffer(&chunk, &mut compressed)
+                        .context("zstd compression of a chunk failed")
+                        .map(|_| {
+                            let crc = crc32fast::hash(&chunk);
+                            (chunk, compressed, crc)
+                        });
+                    if tx.send(r).is_err() {
+                        break;
+                    }
+                }
+            })
+            .context("cannot start the zstd compression thread")?;
+        Ok(Self {
+            jobs,
+            done,
+            handle: Some(handle),
+        })
+    }
+}
+
+impl Drop for ZstdWorker {
+    fn drop(&mut self) {
+        // Closing the job channel ends the thread; a result it still holds
+        // is dropped with `done`.
+        let (dead, _) = crossbeam_channel::bounded(0);
+        drop(std::mem::replace(&mut self.jobs, dead));
+        let (_, dead) = crossbeam_channel::bounded(0);
+        drop(std::mem::replace(&mut self.done, dead));
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
 impl<W: Write> Sink<W> {
     /// Writes the magic and the Header record.
     pub fn new(
@@ -222,11 +292,8 @@ impl<W: Write> Sink<W> {
     ) -> anyhow::Result<Self> {
         // Level 0 is zstd's own default (3), as in the mcap crate.
         let zstd_level = if level == 0 { 3 } else { level as i32 };
-        let zstd = match compression {
-            Compression::Zstd => Some(
-                zstd::bulk::Compressor::new(zstd_level)
-                    .context("cannot start the zstd compressor")?,
-            ),
+        let worker = match compression {
+            Compression::Zstd => Some(ZstdWorker::start(zstd_level)?),
             _ => None,
         };
         let mut s = Self {
@@ -236,7 +303,9 @@ impl<W: Write> Sink<W> {
             chunk_size: chunk_size.max(1),
             compression,
             level,
-            zstd,
+            worker,
+            pending: None,
+            spare: Vec::new(),
             chunk: Vec::new(),
             chunk_times: None,
             chunk_index: BTreeMap::new(),
@@ -309,28 +378,65 @@ impl<W: Write> Sink<W> {
 
     fn close_chunk_if_full(&mut self) -> anyhow::Result<()> {
         if self.chunk.len() as u64 >= self.chunk_size {
-            self.close_chunk()?;
+            if self.worker.is_some() {
+                self.drain()?;
+                self.submit()?;
+            } else {
+                self.close_chunk()?;
+            }
         }
         Ok(())
     }
 
-    /// Compresses and writes the open chunk and its message indexes.
+    /// Hands the open chunk to the compression thread.
+    fn submit(&mut self) -> anyhow::Result<()> {
+        let w = self.worker.as_ref().context("no compression thread")?;
+        let chunk = std::mem::replace(&mut self.chunk, std::mem::take(&mut self.spare));
+        let compressed = std::mem::take(&mut self.compressed);
+        w.jobs
+            .send((chunk, compressed))
+            .map_err(|_| anyhow::anyhow!("the zstd compression thread stopped"))?;
+        self.pending = Some((
+            self.chunk_times.take(),
+            std::mem::take(&mut self.chunk_index),
+        ));
+        Ok(())
+    }
+
+    /// Writes the chunk in flight on the compression thread, if any.
+    fn drain(&mut self) -> anyhow::Result<()> {
+        let Some((times, index)) = self.pending.take() else {
+            return Ok(());
+        };
+        let w = self.worker.as_ref().context("no compression thread")?;
+        let (mut chunk, compressed, crc) = w
+            .done
+            .recv()
+            .map_err(|_| anyhow::anyhow!("the zstd compression thread stopped"))??;
+        let r = self.write_chunk(&chunk, &compressed, crc, "zstd", times, index);
+        self.compressed = compressed;
+        chunk.clear();
+        self.spare = chunk;
+        r
+    }
+
+    /// Compresses and writes the open chunk and its message indexes (after
+    /// the one in flight, if any).
     pub fn close_chunk(&mut self) -> anyhow::Result<()> {
+        self.drain()?;
         if self.chunk.is_empty() {
             return Ok(());
+        }
+        if self.worker.is_some() {
+            self.submit()?;
+            return self.drain();
         }
         let mut compressed = std::mem::take(&mut self.compressed);
         compressed.clear();
         let mut chunk = std::mem::take(&mut self.chunk);
         let name = match self.compression {
             Compression::None => "",
-            Compression::Zstd => {
-                let z = self.zstd.as_mut().context("no zstd compressor")?;
-                compressed.reserve(zstd::zstd_safe::compress_bound(chunk.len()));
-                z.compress_to_buffer(&chunk, &mut compressed)
-                    .context("zstd compression of a chunk failed")?;
-                "zstd"
-            }
+            Compression::Zstd => bail!("zstd chunks go through the compression thread"),
             Compression::Lz4 => {
                 let mut enc = lz4::EncoderBuilder::new()
                     .level(self.level.min(16))
@@ -344,18 +450,39 @@ impl<W: Write> Sink<W> {
             }
         };
         let records: &[u8] = if name.is_empty() { &chunk } else { &compressed };
-        let (start, end) = self.chunk_times.unwrap_or((0, 0));
+        let (times, index) = (
+            self.chunk_times.take(),
+            std::mem::take(&mut self.chunk_index),
+        );
+        let r = self.write_chunk(&chunk, records, crc32fast::hash(&chunk), name, times, index);
+        self.compressed = compressed;
+        chunk.clear();
+        self.chunk = chunk;
+        r
+    }
+
+    /// Writes a chunk of these uncompressed bytes, compressed as `records`
+    /// (the same bytes for no compression), and its message indexes.
+    fn write_chunk(
+        &mut self,
+        chunk: &[u8],
+        records: &[u8],
+        crc: u32,
+        name: &'static str,
+        times: Option<(u64, u64)>,
+        index: BTreeMap<u16, Vec<(u64, u64)>>,
+    ) -> anyhow::Result<()> {
+        let (start, end) = times.unwrap_or((0, 0));
         let mut body = std::mem::take(&mut self.scratch);
         body.clear();
         body.u64(start);
         body.u64(end);
         body.u64(chunk.len() as u64);
-        body.u32(crc32fast::hash(&chunk));
+        body.u32(crc);
         body.str(name);
         body.u64(records.len() as u64);
         let compressed_size = records.len() as u64;
         let uncompressed_size = chunk.len() as u64;
-        let index = std::mem::take(&mut self.chunk_index);
         let r = self.chunk_record(
             &body,
             records,
@@ -367,10 +494,6 @@ impl<W: Write> Sink<W> {
             index,
         );
         self.scratch = body;
-        self.compressed = compressed;
-        chunk.clear();
-        self.chunk = chunk;
-        self.chunk_times = None;
         r
     }
 
