@@ -57,7 +57,7 @@ pub fn align_run(input: &Path, survey_path: &Path) -> Result<AlignReport> {
     let mut check = NavCheck::new(CheckConfig::from_run_metadata(&meta), false);
     let mut bins = TrapBins::default();
     let mut recent: VecDeque<ImuIncrement> = VecDeque::new();
-    let mut first_ticks: Option<Vec<i64>> = None;
+    let mut first_ticks: Option<crate::pipeline::validate::Ticks> = None;
     let mut departure_ns = None;
     for m in IndexedMessages::open_with_summary(
         input,

@@ -13,6 +13,7 @@ pub use graph::{DownstreamGone, Emitter, Graph, Packet, Port, Sink, Source, Stag
 
 pub mod curvature;
 pub mod innovations;
+mod input_spill;
 pub mod mcap_stages;
 pub mod process;
 pub mod validate;

@@ -37,7 +37,8 @@ use crate::io::{IndexedMessages, McapWriter, Order, Summary, WriterOptions, ensu
 use crate::markers::{MarkerKind, Survey, SurveyMarker};
 use crate::msg;
 use crate::odometer::{Exclusion, WheelCombiner};
-use crate::pipeline::validate::{CheckConfig, Checked, NavCheck};
+use crate::pipeline::input_spill::{InputSpill, InputSpillWriter, ReverseInputs};
+use crate::pipeline::validate::{CheckConfig, Checked, NavCheck, Ticks};
 use crate::progress::Progress;
 use crate::report::evaluate::{Percentiles, SPACING_CLASSES_M};
 use crate::smooth::{LeaveOneOut, leave_one_out};
@@ -197,12 +198,88 @@ pub fn default_output(input: &Path) -> PathBuf {
 // ---------------------------------------------------------------- inputs
 
 /// Decoded navigation inputs, in the pass's order of time.
-#[derive(Clone, Debug)]
-enum Input {
+#[derive(Clone, Debug, PartialEq)]
+pub(super) enum Input {
     Imu(ImuIncrement),
-    Odometer { t_ns: u64, ticks: Vec<i64> },
+    Odometer { t_ns: u64, ticks: Ticks },
     Pass { t_ns: u64, id: String },
 }
+
+impl Input {
+    pub(super) fn t_ns(&self) -> u64 {
+        match self {
+            Input::Imu(s) => s.t_ns,
+            Input::Odometer { t_ns, .. } | Input::Pass { t_ns, .. } => *t_ns,
+        }
+    }
+}
+
+/// What the forward read leaves at the end of its stream: its finished
+/// input spill (for the backward pass), every checked marker pass (time,
+/// id; for pass 3), so neither reads the file again, and check-markers'
+/// record (made on the read's thread, off the forward filter's).
+#[derive(Default)]
+struct ForwardRead {
+    spill: Option<InputSpill>,
+    passes: Vec<(u64, String)>,
+    marker_passes: Option<MarkerPasses>,
+}
+
+/// The forward read's own work beside decoding (see [`ForwardRead`]).
+struct ForwardReadWork {
+    spill: Option<InputSpillWriter>,
+    passes: Vec<(u64, String)>,
+    /// check-markers' stream (None once it failed: `marker_check_error` says why).
+    marker_check: Option<Box<crate::cmd::check_markers::Stream>>,
+    marker_check_error: Option<String>,
+    input: PathBuf,
+    slot: ForwardReadSlot,
+}
+
+impl ForwardReadWork {
+    fn feed(&mut self, input: &Input) {
+        if let Some(st) = &mut self.marker_check {
+            let fed = match input {
+                Input::Imu(s) => {
+                    st.imu(*s);
+                    Ok(())
+                }
+                Input::Odometer { t_ns, ticks } => {
+                    st.odometer(*t_ns, ticks, &|| format!("topic /odometer at t={t_ns} ns"))
+                }
+                Input::Pass { t_ns, id } => {
+                    st.pass(*t_ns, id.clone());
+                    Ok(())
+                }
+            };
+            if let Err(e) = fed {
+                self.marker_check = None;
+                self.marker_check_error = Some(format!("{e:#}"));
+            }
+        }
+        if let Input::Pass { t_ns, id } = input {
+            self.passes.push((*t_ns, id.clone()));
+        }
+    }
+
+    fn finish(self) -> Result<()> {
+        let spill = self.spill.map(InputSpillWriter::finish).transpose()?;
+        let marker_passes = Some(match self.marker_check {
+            Some(st) => st.finish(&self.input).map_err(|e| format!("{e:#}")),
+            None => Err(self.marker_check_error.unwrap_or_else(|| "not run".into())),
+        });
+        if let Ok(mut s) = self.slot.lock() {
+            *s = ForwardRead {
+                spill,
+                passes: self.passes,
+                marker_passes,
+            };
+        }
+        Ok(())
+    }
+}
+
+type ForwardReadSlot = Arc<Mutex<ForwardRead>>;
 
 const BATCH: usize = 1024;
 /// Default capacity (batches) of the stage graph's channels.
@@ -231,6 +308,9 @@ struct InputSource {
     correction: Option<crate::calib::ImuCorrection>,
     /// The message being decoded (its buffer reused for the next).
     slot: Option<crate::io::RawMessage>,
+    /// The forward read's own work: the input spill for the backward pass
+    /// ([`SpilledInputs`]), the marker passes, check-markers' stream.
+    forward: Option<ForwardReadWork>,
 }
 
 impl Source for InputSource {
@@ -269,7 +349,16 @@ impl Source for InputSource {
             }
         }
         if !batch.is_empty() {
+            if let Some(f) = &mut self.forward {
+                batch.iter().for_each(|i| f.feed(i));
+                if let Some(w) = &mut f.spill {
+                    w.push(&batch)?;
+                }
+            }
             out.emit(batch)?;
+        }
+        if !more && let Some(f) = self.forward.take() {
+            f.finish()?;
         }
         if !more && let Some(n) = self.notes.take() {
             let check =
@@ -277,6 +366,25 @@ impl Source for InputSource {
             if let Ok(mut v) = n.lock() {
                 *v = check.finish();
             }
+        }
+        Ok(more)
+    }
+}
+
+/// The backward pass's inputs: the forward read's spill, in reverse
+/// (`input_spill`), one block per batch.
+struct SpilledInputs {
+    inputs: ReverseInputs,
+}
+
+impl Source for SpilledInputs {
+    type Out = Vec<Input>;
+    fn produce(&mut self, out: &mut Emitter<Vec<Input>>) -> Result<bool> {
+        crate::interrupt::check()?;
+        let mut batch = Vec::new();
+        let more = self.inputs.next_block(&mut batch)?;
+        if more {
+            out.emit(batch)?;
         }
         Ok(more)
     }
@@ -590,9 +698,6 @@ struct Runner {
     events: Vec<Event>,
     /// NIS of the applied updates, by type and chainage window (/nav/innovations).
     innovations: InnovationLog,
-    /// Forward only: check-markers' record of the passes and the departure
-    /// time, or why it could not be made.
-    marker_passes: Option<MarkerPasses>,
     /// An open episode of the odometer disagreeing with the INS (its
     /// along-track speed not applied): its first and last window times and
     /// the largest speed difference, m/s.
@@ -682,7 +787,6 @@ impl Runner {
             forward_priors: BTreeMap::new(),
             events: vec![],
             innovations: InnovationLog::default(),
-            marker_passes: None,
             odo_ins: None,
             odo_prev_speed_m_s: None,
             wheel_exclusions: 0,
@@ -1009,11 +1113,6 @@ struct ForwardStage {
     wheel_exclusion: bool,
     period_ns: u64,
     next_ns: u64,
-    /// check-markers' odometric record of the passes, fed the same inputs
-    /// (None once it failed: `marker_check_error` says why).
-    marker_check: Option<Box<crate::cmd::check_markers::Stream>>,
-    marker_check_error: Option<String>,
-    input: PathBuf,
 }
 
 impl ForwardStage {
@@ -1076,25 +1175,6 @@ impl Stage for ForwardStage {
     fn process(&mut self, batch: Vec<Input>, out: &mut Emitter<Vec<PassOut>>) -> Result<()> {
         let mut outs = Vec::new();
         for input in batch {
-            if let Some(st) = &mut self.marker_check {
-                let fed = match &input {
-                    Input::Imu(s) => {
-                        st.imu(*s);
-                        Ok(())
-                    }
-                    Input::Odometer { t_ns, ticks } => {
-                        st.odometer(*t_ns, ticks, &|| format!("topic /odometer at t={t_ns} ns"))
-                    }
-                    Input::Pass { t_ns, id } => {
-                        st.pass(*t_ns, id.clone());
-                        Ok(())
-                    }
-                };
-                if let Err(e) = fed {
-                    self.marker_check = None;
-                    self.marker_check_error = Some(format!("{e:#}"));
-                }
-            }
             match &mut self.phase {
                 FwdPhase::Trap(trap) => match input {
                     Input::Imu(s) => {
@@ -1148,13 +1228,6 @@ impl Stage for ForwardStage {
                 r.flush_due(true)?;
                 let t = r.ekf.state.t_ns;
                 r.finish_events(t);
-                r.marker_passes = Some(match self.marker_check.take() {
-                    Some(st) => st.finish(&self.input).map_err(|e| format!("{e:#}")),
-                    None => Err(self
-                        .marker_check_error
-                        .take()
-                        .unwrap_or_else(|| "not run".into())),
-                });
                 out.emit(vec![PassOut::Done { runner: r }])?;
             }
             FwdPhase::Finished => {}
@@ -1544,6 +1617,7 @@ fn process_once(
     // The forward read's check notes (the input faults it excluded or
     // repaired), reported with the input's other faults.
     let input_notes = Arc::new(Mutex::new(Vec::new()));
+    let forward_read = ForwardReadSlot::default();
     let timed = |pass: &str, stage: &str, busy_s: f64| {
         if let Ok(mut v) = timing.lock() {
             v.push(StageTiming {
@@ -1577,42 +1651,60 @@ fn process_once(
                 wheel_exclusion: opts.wheel_exclusion,
                 period_ns,
                 next_ns: 0,
-                marker_check: Some(Box::new(crate::cmd::check_markers::Stream::new(
-                    &launch_start,
-                    crate::align::baseline_heading_rad(&launch_start, &launch_end),
-                    meters_per_tick,
-                    wheel_radius_m,
-                ))),
-                marker_check_error: None,
-                input: input.to_path_buf(),
             };
             let span = (t_first, t_last);
-            let (fwd_spill, alignment, fwd_done) = run_pass::<_, FWD>(
-                input,
-                &index,
-                fwd_stage,
-                "forward",
-                &out_dir,
-                "forward",
-                None,
-                false,
-                span,
-                opts,
-                &timing,
-                Some(Arc::clone(&input_notes)),
+            // The backward pass reads the forward read's checked inputs back
+            // from a spill (`input_spill`) instead of the file.
+            let spill = match opts.aiding {
+                Aiding::None => None,
+                _ => Some(InputSpillWriter::create(&out_dir, "inputs")?),
+            };
+            let src = InputSource {
+                messages: IndexedMessages::open_with_summary(
+                    input,
+                    &index.summary,
+                    &["/imu", "/odometer", "/marker_pass"],
+                    None,
+                    Order::Forward,
+                )?,
+                check: NavCheck::new(index.check, false),
+                notes: Some(Arc::clone(&input_notes)),
+                batch: opts.batch.max(1),
+                correction: index.correction,
+                slot: None,
+                forward: Some(ForwardReadWork {
+                    spill,
+                    passes: Vec::new(),
+                    // check-markers' odometric record of the passes, fed the
+                    // same inputs as the forward filter.
+                    marker_check: Some(Box::new(crate::cmd::check_markers::Stream::new(
+                        &launch_start,
+                        crate::align::baseline_heading_rad(&launch_start, &launch_end),
+                        meters_per_tick,
+                        wheel_radius_m,
+                    ))),
+                    marker_check_error: None,
+                    input: input.to_path_buf(),
+                    slot: Arc::clone(&forward_read),
+                }),
+            };
+            let (fwd_spill, alignment, fwd_done) = run_pass::<_, _, FWD>(
+                src, fwd_stage, "forward", &out_dir, "forward", false, span, opts, &timing,
             )?;
             let alignment = alignment.context("navigation never started")?;
             for w in alignment.launch.iter().flat_map(|l| &l.warnings) {
                 said.warn(&format!("{}: {w}", input.display()));
             }
-            let mut fwd_done =
-                fwd_done.context("the forward pass ended without its final state")?;
+            let fwd_done = fwd_done.context("the forward pass ended without its final state")?;
             let t_start = alignment_start(&fwd_spill)?;
 
             // check-markers (the odometer against the survey, independent of
             // the filters) on the record the forward pass made, beside the
             // backward pass: the "suspicious" part of each marker's verdict.
-            let marker_passes = fwd_done.marker_passes.take();
+            let marker_passes = forward_read
+                .lock()
+                .ok()
+                .and_then(|mut s| s.marker_passes.take());
             let checker = scope.spawn(|| {
                 let t_check = Instant::now();
                 let check = match marker_passes {
@@ -1674,10 +1766,16 @@ fn process_once(
                     next_fwd,
                 };
                 let end_ns = f.state.t_ns;
-                let range = Some((t_start, end_ns + 1));
-                let (m, _, done) = run_pass::<_, MERGED>(
-                    input, &index, stage, "backward", &out_dir, "merged", range, true, span, opts,
-                    &timing, None,
+                let inputs = forward_read
+                    .lock()
+                    .ok()
+                    .and_then(|mut s| s.spill.take())
+                    .context("the forward pass left no input spill")?;
+                let src = SpilledInputs {
+                    inputs: inputs.reverse(t_start, end_ns + 1)?,
+                };
+                let (m, _, done) = run_pass::<_, _, MERGED>(
+                    src, stage, "backward", &out_dir, "merged", true, span, opts, &timing,
                 )?;
                 (Some(m), done)
             };
@@ -1748,12 +1846,17 @@ fn process_once(
 
         // Pass 3: the output file.
         let t0 = Instant::now();
+        let marker_passes = forward_read
+            .lock()
+            .map(|mut s| std::mem::take(&mut s.passes))
+            .unwrap_or_default();
         let mut done = write_output(
             writer,
             check.as_ref(),
             input,
             summary,
             &input_events,
+            &marker_passes,
             output,
             opts,
             survey,
@@ -1797,6 +1900,7 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
         batch: BATCH,
         correction: None,
         slot: None,
+        forward: None,
     };
     let mut n = 0u64;
     while let Some(m) = src.messages.next_message_into(&mut src.slot)? {
@@ -1990,43 +2094,22 @@ struct InputIndex {
 /// One pass: read the navigation topics (forward, or in reverse over `range`),
 /// run `stage`, spill its records; returns the spill and the pass's results.
 #[allow(clippy::too_many_arguments)]
-fn run_pass<S, const W: usize>(
-    input: &Path,
-    index: &InputIndex,
+fn run_pass<Src, S, const W: usize>(
+    src: Src,
     stage: S,
     label: &str,
     out_dir: &Path,
     tag: &str,
-    range: Option<(u64, u64)>,
     reverse: bool,
     (t_first, t_last): (u64, u64),
     opts: &ProcessOptions,
     timing: &Mutex<Vec<StageTiming>>,
-    notes: Option<SharedNotes>,
 ) -> Result<(Spill<W>, Option<AlignmentReport>, Option<Box<Runner>>)>
 where
+    Src: Source<Out = Vec<Input>>,
     S: Stage<In = Vec<Input>, Out = Vec<PassOut>>,
 {
-    let order = if reverse {
-        Order::Reverse
-    } else {
-        Order::Forward
-    };
     let mut g = Graph::new(opts.channel_capacity.max(1));
-    let src = InputSource {
-        messages: IndexedMessages::open_with_summary(
-            input,
-            &index.summary,
-            &["/imu", "/odometer", "/marker_pass"],
-            range,
-            order,
-        )?,
-        check: NavCheck::new(index.check, reverse),
-        notes,
-        batch: opts.batch.max(1),
-        correction: index.correction,
-        slot: None,
-    };
     let port = g.source("read", src);
     let port = g.stage(label, port, stage);
     let (t0_ns, t1_ns) = if reverse {
@@ -2078,6 +2161,7 @@ fn write_output(
     input: &Path,
     summary: &Summary,
     input_events: &[Event],
+    marker_passes: &[(u64, String)],
     output: &Path,
     opts: &ProcessOptions,
     survey: &Survey,
@@ -2120,20 +2204,14 @@ fn write_output(
     // Wheel exclusions are the same episodes in both passes: report the forward ones.
     let mut events: Vec<Event> = fwd_done.events.clone();
     events.extend_from_slice(input_events);
-    for m in
-        IndexedMessages::open_with_summary(input, summary, &["/marker_pass"], None, Order::Forward)?
-    {
-        let p: msg::MarkerPass = m?.decode()?;
-        if survey.get(&p.marker_id).is_none() {
+    for (t_ns, id) in marker_passes {
+        if survey.get(id).is_none() {
             events.push(Event::warn(
-                p.timestamp_ns,
-                format!(
-                    "marker pass at t={} ns names `{}`, which is not in the survey",
-                    p.timestamp_ns, p.marker_id
-                ),
+                *t_ns,
+                format!("marker pass at t={t_ns} ns names `{id}`, which is not in the survey"),
             ));
         }
-        passes.entry(p.marker_id).or_insert(p.timestamp_ns);
+        passes.entry(id.clone()).or_insert(*t_ns);
     }
     let mut pass_queue: Vec<(u64, String)> =
         passes.iter().map(|(id, t)| (*t, id.clone())).collect();

@@ -56,6 +56,10 @@ impl CheckConfig {
     }
 }
 
+/// One odometer sample's wheel counts: inline up to four wheels (no heap
+/// allocation per sample on the common tools), on the heap beyond.
+pub type Ticks = smallvec::SmallVec<[i64; 4]>;
+
 /// One checked input.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Checked {
@@ -67,7 +71,7 @@ pub enum Checked {
     },
     Odometer {
         t_ns: u64,
-        ticks: Vec<i64>,
+        ticks: Ticks,
     },
     Pass {
         t_ns: u64,
@@ -182,6 +186,7 @@ pub struct NavCheck {
     tick_offset: Vec<i64>,
     last_pass: Option<(u64, String)>,
     notes: Notes,
+    odo_msg: msg::OdometerSample,
 }
 
 impl NavCheck {
@@ -194,6 +199,7 @@ impl NavCheck {
             tick_offset: vec![],
             last_pass: None,
             notes: Notes::default(),
+            odo_msg: Default::default(),
         }
     }
 
@@ -221,8 +227,21 @@ impl NavCheck {
         topic: &'static str,
         m: &RawMessage,
     ) -> Option<M> {
-        match M::decode(m.data.as_slice()) {
-            Ok(s) => Some(s),
+        let mut s = M::default();
+        self.decode_into(topic, m, &mut s).then_some(s)
+    }
+
+    /// Decodes into `into` (cleared first, its buffers reused); `false`, with
+    /// a note, when the message is not valid.
+    fn decode_into<M: prost::Message>(
+        &mut self,
+        topic: &'static str,
+        m: &RawMessage,
+        into: &mut M,
+    ) -> bool {
+        into.clear();
+        match into.merge(m.data.as_slice()) {
+            Ok(()) => true,
             Err(e) => {
                 self.notes.fault(
                     topic,
@@ -230,7 +249,7 @@ impl NavCheck {
                     m.log_time_ns,
                     format!("not a valid message ({e}); excluded"),
                 );
-                None
+                false
             }
         }
     }
@@ -368,7 +387,20 @@ impl NavCheck {
 
     fn odometer(&mut self, m: &RawMessage) -> Option<Checked> {
         const T: &str = "/odometer";
-        let s: msg::OdometerSample = self.decode(T, m)?;
+        // Decoded into a message kept for the next sample (its ticks'
+        // buffer reused: this runs for every odometer sample).
+        let mut s = std::mem::take(&mut self.odo_msg);
+        let checked = if self.decode_into(T, m, &mut s) {
+            self.odometer_checked(m, &s)
+        } else {
+            None
+        };
+        self.odo_msg = s;
+        checked
+    }
+
+    fn odometer_checked(&mut self, m: &RawMessage, s: &msg::OdometerSample) -> Option<Checked> {
+        const T: &str = "/odometer";
         let t = s.timestamp_ns;
         if !self.time_matches(T, m, t) {
             return None;
@@ -444,7 +476,7 @@ impl NavCheck {
             None => last = Some((t, s.ticks.clone())),
         }
         self.last_odo = last;
-        let mut ticks = s.ticks;
+        let mut ticks = Ticks::from_slice(&s.ticks);
         for (a, o) in ticks.iter_mut().zip(&self.tick_offset) {
             *a = a.wrapping_add(*o);
         }
