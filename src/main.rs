@@ -508,12 +508,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     "leave-one-out marker residuals (survey minus the solution without the marker):"
                 );
                 eprintln!(
-                    "  {:>16} {:>7}  {:>22}  {:>22}",
-                    "spacing", "markers", "horizontal 50/80/95 m", "vertical 50/80/95 m"
+                    "  {:>16} {:>7}  {:>22}  {:>22}  {:>24}",
+                    "spacing",
+                    "markers",
+                    "horizontal 50/80/95 m",
+                    "vertical 50/80/95 m",
+                    "solution H80/V80 m (*)"
                 );
                 for c in &s.crossval {
                     eprintln!(
-                        "  {:>16} {:>7}  {:>6.3} {:>6.3} {:>6.3}    {:>6.3} {:>6.3} {:>6.3}",
+                        "  {:>16} {:>7}  {:>6.3} {:>6.3} {:>6.3}    {:>6.3} {:>6.3} {:>6.3}    {:>9.3} {:>9.3}",
                         format!("<= {:.0} m", c.max_spacing_m),
                         c.markers,
                         c.horizontal_m.p50,
@@ -521,9 +525,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                         c.horizontal_m.p95,
                         c.vertical_m.p50,
                         c.vertical_m.p80,
-                        c.vertical_m.p95
+                        c.vertical_m.p95,
+                        c.solution_h80_m,
+                        c.solution_v80_m
                     );
                 }
+                eprintln!(
+                    "  (*) the solution's own error at 80 %: the residuals' level with the survey's and the pass timing's noise (from their sigmas) taken out"
+                );
             }
             if strict {
                 let why = s.strict_failures();

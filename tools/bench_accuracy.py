@@ -441,6 +441,10 @@ class SpacingSummary:
     mid_gain: list[float] = dataclasses.field(default_factory=list)
     # Leave-one-out: residual H80 / true error H80 of the prediction.
     loo_ratio: list[float] = dataclasses.field(default_factory=list)
+    # The same with the survey's and pass timing's noise taken out (process's
+    # estimate of the solution's own error): H and V.
+    loo_solution_h: list[float] = dataclasses.field(default_factory=list)
+    loo_solution_v: list[float] = dataclasses.field(default_factory=list)
     all_h80: list[float] = dataclasses.field(default_factory=list)
     all_h95: list[float] = dataclasses.field(default_factory=list)
     all_v80: list[float] = dataclasses.field(default_factory=list)
@@ -471,6 +475,9 @@ def summarize(spacing_m: float, results: list[CaseResult]) -> SpacingSummary:
         cv = e.get("crossval")
         if cv:
             s.loo_ratio.append(ratio(cv["residual_h80_m"], cv["true_error_h80_m"]))
+            if cv.get("solution_h80_m") is not None:
+                s.loo_solution_h.append(ratio(cv["solution_h80_m"], cv["true_error_h80_m"]))
+                s.loo_solution_v.append(ratio(cv["solution_v80_m"], cv["true_error_v80_m"]))
         if e["within_80_bound"] is not None:
             s.inside_h.append(100 * e["within_80_bound"]["horizontal"])
             s.inside_v.append(100 * e["within_80_bound"]["vertical"])
@@ -517,6 +524,7 @@ def class_table(summaries: list[SpacingSummary]) -> str:
     header = ["spacing m", "seeds", "H80 m", "H95 m", "V80 m", "V95 m", "H95/H80", "V95/V80",
               "inside 80 % bound H/V", "mid-interval H80 forward/smoothed",
               "leave-one-out H80 residual/true",
+              "leave-one-out noise taken out, estimate/true H80 / V80",
               "markers used (median)", "process s (median)", "target H80/V80", "met?"]
     rows = []
     for s in summaries:
@@ -540,6 +548,8 @@ def class_table(summaries: list[SpacingSummary]) -> str:
             inside,
             spread(s.mid_gain, fmt_ratio),
             spread(s.loo_ratio, fmt_ratio),
+            (f"{spread(s.loo_solution_h, fmt_ratio)} / {spread(s.loo_solution_v, fmt_ratio)}"
+             if s.loo_solution_h else "n/a"),
             f"{statistics.median(s.used_markers):g}",
             spread(s.process_s, fmt_s),
             *target_verdict(s),

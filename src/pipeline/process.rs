@@ -41,7 +41,7 @@ use crate::pipeline::input_spill::{InputSpill, InputSpillWriter, ReverseInputs};
 use crate::pipeline::validate::{CheckConfig, Checked, NavCheck, Ticks};
 use crate::progress::Progress;
 use crate::report::evaluate::{Percentiles, SPACING_CLASSES_M};
-use crate::smooth::{LeaveOneOut, leave_one_out};
+use crate::smooth::{LeaveOneOut, leave_one_out, solution_p80};
 
 /// Which corrections the solution uses (contract §5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -170,6 +170,10 @@ pub struct CrossValClass {
     pub markers: usize,
     pub horizontal_m: Percentiles,
     pub vertical_m: Percentiles,
+    /// The solution's own error at 80 %, estimated from the residuals with
+    /// the measurement's noise taken out (`smooth::solution_p80`).
+    pub solution_h80_m: f64,
+    pub solution_v80_m: f64,
 }
 
 /// The launch-trap alignment's result (issue 4; `launch` has the phases,
@@ -2451,6 +2455,8 @@ fn write_output(
             pass_time_ns: pass_time,
             residual_enu_m: Some(residual.into()),
             residual_sigma_enu_m: Some(sigma.into()),
+            // Only /nav/crossval carries the noise's own sigma.
+            noise_sigma_enu_m: None,
             used,
             reason,
             distance_m: distance,
@@ -2817,6 +2823,24 @@ struct CrossValidation {
 
 /// The leave-one-out residual of every marker the backward filter checked,
 /// and their 50/80/95 % by spacing class.
+/// One spacing class's leave-one-out residuals: horizontal and vertical
+/// magnitudes, and the sums of their noise's variances (horizontal, vertical).
+#[derive(Clone, Default)]
+struct ClassResiduals {
+    h: Vec<f64>,
+    v: Vec<f64>,
+    noise_ms: [f64; 2],
+}
+
+impl ClassResiduals {
+    fn add(&mut self, r: &Vector3<f64>, noise_var: &Vector3<f64>) {
+        self.h.push(r.x.hypot(r.y));
+        self.v.push(r.z.abs());
+        self.noise_ms[0] += noise_var.x + noise_var.y;
+        self.noise_ms[1] += noise_var.z;
+    }
+}
+
 fn cross_validation(
     backward: &[MarkerOutcome],
     all: &[&MarkerOutcome],
@@ -2835,8 +2859,7 @@ fn cross_validation(
     used.sort_by(|a, b| a.0.total_cmp(&b.0));
     used.dedup_by(|a, b| a.1 == b.1);
     let mut residuals = Vec::new();
-    let mut per_class: Vec<(Vec<f64>, Vec<f64>)> =
-        vec![Default::default(); SPACING_CLASSES_M.len()];
+    let mut per_class: Vec<ClassResiduals> = vec![Default::default(); SPACING_CLASSES_M.len()];
     for o in backward {
         let (Some(l), Some(p)) = (&o.loo, pass_positions.get(&o.id)) else {
             continue;
@@ -2849,9 +2872,9 @@ fn cross_validation(
             _ => None,
         };
         let r = -l.residual_enu_m;
+        let noise = l.noise_cov_m2.diagonal();
         if let Some(c) = spacing_m.and_then(|s| SPACING_CLASSES_M.iter().position(|&b| s <= b)) {
-            per_class[c].0.push(r.x.hypot(r.y));
-            per_class[c].1.push(r.z.abs());
+            per_class[c].add(&r, &noise);
         }
         // 1σ of the residual: prediction and survey (as in /nav/markers).
         let sigma = (l.prediction_cov_m2 + l.noise_cov_m2)
@@ -2864,6 +2887,7 @@ fn cross_validation(
             pass_time_ns: o.t_ns,
             residual_enu_m: Some(r.into()),
             residual_sigma_enu_m: Some(sigma.into()),
+            noise_sigma_enu_m: Some(noise.map(f64::sqrt).into()),
             used: o.accepted,
             verdict: String::new(),
             verdict_detail: String::new(),
@@ -2881,12 +2905,21 @@ fn cross_validation(
     let classes = per_class
         .into_iter()
         .zip(SPACING_CLASSES_M)
-        .filter(|((h, _), _)| !h.is_empty())
-        .map(|((mut h, mut v), max_spacing_m)| CrossValClass {
-            max_spacing_m,
-            markers: h.len(),
-            horizontal_m: Percentiles::of(&mut h),
-            vertical_m: Percentiles::of(&mut v),
+        .filter(|(c, _)| !c.h.is_empty())
+        .map(|(mut c, max_spacing_m)| {
+            let (n, h, v) = (
+                c.h.len() as f64,
+                Percentiles::of(&mut c.h),
+                Percentiles::of(&mut c.v),
+            );
+            CrossValClass {
+                max_spacing_m,
+                markers: c.h.len(),
+                solution_h80_m: solution_p80(h.p80, c.noise_ms[0] / n, 2),
+                solution_v80_m: solution_p80(v.p80, c.noise_ms[1] / n, 1),
+                horizontal_m: h,
+                vertical_m: v,
+            }
         })
         .collect();
     CrossValidation { residuals, classes }

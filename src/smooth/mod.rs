@@ -54,6 +54,24 @@ pub struct LeaveOneOut {
     pub nis: f64,
 }
 
+/// The 80 % level of the solution's error from leave-one-out residuals
+/// r = s − e, s the survey and pass-timing noise (independent of the
+/// prediction's error e, its mean square `noise_ms_m2` known from its
+/// sigmas), in `dims` = 2 (horizontal) or 1 (vertical) dimensions. For a
+/// Gaussian error the 80 % level squared is k times the mean square, k =
+/// −ln 0.2 = 1.609 in 2-D (χ²₂ at 80 % is 3.219 = 2k) and 1.2816² = 1.642 in
+/// 1-D; with E|r|² = E|e|² + E|s|²: e₈₀² = r₈₀² − k E|s|². The residual's
+/// level is a quantile, so a blunder among the residuals does not move it
+/// (a mean square would); 0 when the noise explains all of it.
+pub fn solution_p80(residual_p80_m: f64, noise_ms_m2: f64, dims: usize) -> f64 {
+    let k = if dims == 1 {
+        1.2816_f64.powi(2)
+    } else {
+        -(0.2_f64.ln())
+    };
+    (residual_p80_m.powi(2) - k * noise_ms_m2).max(0.0).sqrt()
+}
+
 /// Leave-one-out residual of `fix` (noise covariance `r`, ENU m²) against the
 /// forward prediction (`x_f`, `p_f`) and the backward one (`x_b`, `p_b`),
 /// merged as in [`merge`]: e = e_f + P_f (P_f + P_b)⁻¹ (e_b − e_f),
@@ -85,6 +103,40 @@ pub fn leave_one_out(
 mod tests {
     use super::*;
     use crate::earth::Geodetic;
+
+    #[test]
+    fn the_solution_level_comes_back_from_residuals_with_the_noise_taken_out() {
+        // e ~ N(0, 0.05² I2) (the solution), s ~ N(0, 0.10² I2) (survey and
+        // timing), r = s − e: the residual's 80 % level is √5 times e's, as at
+        // 500 m spacing in the accuracy table.
+        let mut rng = crate::sim::rng::Rng::from_parts(7, 99);
+        let (n, se, ss) = (20_000, 0.05, 0.10);
+        let (mut r, mut e) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for _ in 0..n {
+            let (ex, ey) = (se * rng.normal(), se * rng.normal());
+            let (rx, ry) = (ss * rng.normal() - ex, ss * rng.normal() - ey);
+            e.push(ex.hypot(ey));
+            r.push(rx.hypot(ry));
+        }
+        let p80 = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[(0.8 * v.len() as f64) as usize]
+        };
+        let (r80, e80) = (p80(&mut r), p80(&mut e));
+        let est = solution_p80(r80, 2.0 * ss * ss, 2);
+        // The 80 % level of 20 000 draws is good to ~1 %; in the estimate that
+        // error is multiplied by E|r|²/E|e|² = 5: 10 % covers it at 2σ.
+        assert!((est / e80 - 1.0).abs() < 0.10, "{est} against {e80}");
+        assert!(r80 / e80 > 2.0, "the raw residual is no stand-in here");
+        // A blunder among the residuals (the quantile does not move).
+        r.push(30.0);
+        let r80b = p80(&mut r);
+        assert!((solution_p80(r80b, 2.0 * ss * ss, 2) / e80 - 1.0).abs() < 0.12);
+        // 1-D: 80 % two-sided of N(0, σ²) is 1.2816 σ.
+        assert!((solution_p80(1.2816 * 0.5f64.hypot(1.2), 1.44, 1) - 1.2816 * 0.5).abs() < 1e-9);
+        // Residuals smaller than the noise explains: no solution error left.
+        assert_eq!(solution_p80(0.1, 0.02, 2), 0.0);
+    }
     use crate::earth::attitude::{Euler, quat_from_euler};
 
     fn state(pitch_deg: f64, east_m: f64) -> NavState {
