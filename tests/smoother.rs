@@ -508,3 +508,50 @@ fn odometer_as_position_is_accurate_consistent_and_named_in_the_metadata() {
     process(&survey, &vel, &[]);
     assert_eq!(meta(&vel), "velocity");
 }
+
+/// distance_m of each message on `topic`, by time.
+fn chainage(path: &Path, topic: &str) -> Vec<(u64, f64)> {
+    IndexedMessages::open(path, &[topic], None, Order::Forward)
+        .unwrap()
+        .map(|m| {
+            let s: NavState = m.unwrap().decode().unwrap();
+            (s.timestamp_ns, s.distance_m)
+        })
+        .collect()
+}
+
+#[test]
+fn the_chainage_is_the_smoothed_path_length_not_the_raw_wheel_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.mcap");
+    process(&fixture("markers.csv"), &out, &["--diagnostics"]);
+    let truth = chainage(&fixture("truth.mcap"), "/truth/nav");
+    // The truth's chainage at each epoch time (truth at 10 Hz, as the output).
+    let worst = |topic: &str| {
+        let mut k = 0;
+        let mut worst: f64 = 0.0;
+        for (t, d) in chainage(&out, topic) {
+            while k + 1 < truth.len() && truth[k + 1].0 <= t {
+                k += 1;
+            }
+            if truth[k].0 == t {
+                worst = worst.max((d - truth[k].1).abs());
+            }
+        }
+        worst
+    };
+    let (smoothed, forward) = (worst("/nav/smoothed"), worst("/nav/forward"));
+    // The smoothed path length is off by at most the along-track position
+    // errors at its two ends (each under 0.5 m on this fixture; 0.42 m worst
+    // today); the forward filter's chainage is the wheels' count, off by the
+    // odometer's scale error over the run (4.2 m today, 45 m after 20 km on
+    // the benchmark runs).
+    assert!(
+        smoothed < 1.0,
+        "smoothed chainage off by up to {smoothed} m"
+    );
+    assert!(
+        forward > 4.0 * smoothed,
+        "forward {forward} m, smoothed {smoothed} m"
+    );
+}

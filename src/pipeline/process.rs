@@ -2294,10 +2294,26 @@ fn write_output(
         }
         Ok(())
     };
-    let mut handle = |p: NavPoint,
+    // The chainage of the smoothed solution: its own path length (the sum of
+    // the chords between epochs, 0.3 m apart at 10 Hz and 3 m/s, so short of
+    // the arc by under 1e-4 even in a 5D bend), not the wheels' raw count,
+    // which runs long or short by the odometer's scale error (0.2 % on the
+    // benchmark runs: 45 m after 20 km). Free inertial keeps the filter's.
+    let own_chainage = merged.is_some();
+    let mut chain: Option<(Vector3<f64>, f64)> = None;
+    let mut handle = |mut p: NavPoint,
                       diag: Option<(&NavPoint, &NavPoint)>,
                       writer: &mut McapWriter|
      -> Result<()> {
+        if own_chainage {
+            let x = crate::earth::geodetic_to_ecef(&p.state.pos);
+            let d = match chain {
+                Some((x0, d0)) => d0 + (x - x0).norm(),
+                None => p.distance_m,
+            };
+            chain = Some((x, d));
+            p.distance_m = d;
+        }
         // Interpolate the solution at marker passes that fall before this epoch.
         while qi < pass_queue.len() && pass_queue[qi].0 <= p.state.t_ns {
             let (tp, id) = &pass_queue[qi];
