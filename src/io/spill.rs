@@ -12,31 +12,67 @@ use anyhow::{Context, Result, bail};
 /// Records read per block when reading backward.
 const BLOCK_RECORDS: usize = 2048;
 
-/// Writes records of `W` f64 each.
-pub struct SpillWriter<const W: usize> {
+/// A temporary file being written beside the output, `.pignav.spill-<pid>-<tag>`:
+/// removed when dropped unless [`SpillFile::finish`]ed, which hands its path
+/// on (to a reader that removes it in turn).
+pub(crate) struct SpillFile {
     path: PathBuf,
     out: Option<BufWriter<File>>,
-    count: u64,
 }
 
-impl<const W: usize> SpillWriter<W> {
-    /// Creates `.NAME.spill-<pid>-<tag>` in `dir`.
-    pub fn create(dir: &Path, tag: &str) -> Result<Self> {
+impl SpillFile {
+    pub(crate) fn create(dir: &Path, tag: &str) -> Result<Self> {
         let path = dir.join(format!(".pignav.spill-{}-{tag}", std::process::id()));
         let file = File::create(&path)
             .with_context(|| format!("cannot create spill file {}", path.display()))?;
         Ok(Self {
             path,
             out: Some(BufWriter::with_capacity(1 << 20, file)),
+        })
+    }
+
+    pub(crate) fn write_all(&mut self, bytes: &[u8]) -> Result<()> {
+        let out = self.out.as_mut().context("spill already finished")?;
+        out.write_all(bytes)
+            .with_context(|| format!("writing spill file {}", self.path.display()))
+    }
+
+    /// Flushes; the caller now owns (and removes) the file at the path.
+    pub(crate) fn finish(mut self) -> Result<PathBuf> {
+        let out = self.out.take().context("spill already finished")?;
+        out.into_inner()
+            .map_err(|e| e.into_error())
+            .with_context(|| format!("flushing spill file {}", self.path.display()))?;
+        Ok(std::mem::take(&mut self.path))
+    }
+}
+
+impl Drop for SpillFile {
+    fn drop(&mut self) {
+        if self.out.is_some() {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
+/// Writes records of `W` f64 each.
+pub struct SpillWriter<const W: usize> {
+    file: SpillFile,
+    count: u64,
+}
+
+impl<const W: usize> SpillWriter<W> {
+    /// Creates `.pignav.spill-<pid>-<tag>` in `dir`.
+    pub fn create(dir: &Path, tag: &str) -> Result<Self> {
+        Ok(Self {
+            file: SpillFile::create(dir, tag)?,
             count: 0,
         })
     }
 
     pub fn push(&mut self, rec: &[f64; W]) -> Result<()> {
-        let out = self.out.as_mut().context("spill already finished")?;
         for v in rec {
-            out.write_all(&v.to_le_bytes())
-                .with_context(|| format!("writing spill file {}", self.path.display()))?;
+            self.file.write_all(&v.to_le_bytes())?;
         }
         self.count += 1;
         Ok(())
@@ -51,23 +87,11 @@ impl<const W: usize> SpillWriter<W> {
     }
 
     /// Flushes and turns the file into a reader (the file is deleted when the reader drops).
-    pub fn finish(mut self) -> Result<Spill<W>> {
-        let out = self.out.take().context("spill already finished")?;
-        out.into_inner()
-            .map_err(|e| e.into_error())
-            .with_context(|| format!("flushing spill file {}", self.path.display()))?;
+    pub fn finish(self) -> Result<Spill<W>> {
         Ok(Spill {
-            path: std::mem::take(&mut self.path),
+            path: self.file.finish()?,
             count: self.count,
         })
-    }
-}
-
-impl<const W: usize> Drop for SpillWriter<W> {
-    fn drop(&mut self) {
-        if self.out.is_some() {
-            let _ = std::fs::remove_file(&self.path);
-        }
     }
 }
 

@@ -16,7 +16,7 @@
 //! deleted when its writer or reader drops.
 
 use std::fs::File;
-use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -25,6 +25,7 @@ use nalgebra::Vector3;
 use super::process::Input;
 use super::validate::Ticks;
 use crate::ins::ImuIncrement;
+use crate::io::spill::SpillFile;
 
 const TAG_IMU: u8 = 0;
 const TAG_ODOMETER: u8 = 1;
@@ -32,20 +33,15 @@ const TAG_PASS: u8 = 2;
 
 /// Writes the forward read's batches.
 pub(super) struct InputSpillWriter {
-    path: PathBuf,
-    out: Option<BufWriter<File>>,
+    file: SpillFile,
     block: Vec<u8>,
 }
 
 impl InputSpillWriter {
     /// Creates `.pignav.spill-<pid>-<tag>` in `dir`.
     pub(super) fn create(dir: &Path, tag: &str) -> Result<Self> {
-        let path = dir.join(format!(".pignav.spill-{}-{tag}", std::process::id()));
-        let file = File::create(&path)
-            .with_context(|| format!("cannot create spill file {}", path.display()))?;
         Ok(Self {
-            path,
-            out: Some(BufWriter::with_capacity(1 << 20, file)),
+            file: SpillFile::create(dir, tag)?,
             block: Vec::new(),
         })
     }
@@ -81,28 +77,14 @@ impl InputSpillWriter {
             }
         }
         b.extend_from_slice(&(b.len() as u64).to_le_bytes());
-        let out = self.out.as_mut().context("spill already finished")?;
-        out.write_all(b)
-            .with_context(|| format!("writing spill file {}", self.path.display()))
+        self.file.write_all(b)
     }
 
     /// Flushes; the file is then read back with [`InputSpill::reverse`].
-    pub(super) fn finish(mut self) -> Result<InputSpill> {
-        let out = self.out.take().context("spill already finished")?;
-        out.into_inner()
-            .map_err(|e| e.into_error())
-            .with_context(|| format!("flushing spill file {}", self.path.display()))?;
+    pub(super) fn finish(self) -> Result<InputSpill> {
         Ok(InputSpill {
-            path: std::mem::take(&mut self.path),
+            path: self.file.finish()?,
         })
-    }
-}
-
-impl Drop for InputSpillWriter {
-    fn drop(&mut self) {
-        if self.out.is_some() {
-            let _ = std::fs::remove_file(&self.path);
-        }
     }
 }
 

@@ -317,6 +317,28 @@ struct InputSource {
     forward: Option<ForwardReadWork>,
 }
 
+impl InputSource {
+    /// The navigation topics of `input` in time order, checked, in batches
+    /// of [`BATCH`], uncorrected, with no notes kept and no forward work.
+    fn forward(input: &Path, index: &InputIndex) -> Result<Self> {
+        Ok(Self {
+            messages: IndexedMessages::open_with_summary(
+                input,
+                &index.summary,
+                &["/imu", "/odometer", "/marker_pass"],
+                None,
+                Order::Forward,
+            )?,
+            check: NavCheck::new(index.check, false),
+            notes: None,
+            batch: BATCH,
+            correction: None,
+            slot: None,
+            forward: None,
+        })
+    }
+}
+
 impl Source for InputSource {
     type Out = Vec<Input>;
     fn produce(&mut self, out: &mut Emitter<Vec<Input>>) -> Result<bool> {
@@ -1664,18 +1686,9 @@ fn process_once(
                 _ => Some(InputSpillWriter::create(&out_dir, "inputs")?),
             };
             let src = InputSource {
-                messages: IndexedMessages::open_with_summary(
-                    input,
-                    &index.summary,
-                    &["/imu", "/odometer", "/marker_pass"],
-                    None,
-                    Order::Forward,
-                )?,
-                check: NavCheck::new(index.check, false),
                 notes: Some(Arc::clone(&input_notes)),
                 batch: opts.batch.max(1),
                 correction: index.correction,
-                slot: None,
                 forward: Some(ForwardReadWork {
                     spill,
                     passes: Vec::new(),
@@ -1691,6 +1704,7 @@ fn process_once(
                     input: input.to_path_buf(),
                     slot: Arc::clone(&forward_read),
                 }),
+                ..InputSource::forward(input, &index)?
             };
             let (fwd_spill, alignment, fwd_done) = run_pass::<_, _, FWD>(
                 src, fwd_stage, "forward", &out_dir, "forward", false, span, opts, &timing,
@@ -1891,21 +1905,7 @@ pub fn decode_only(input: &Path, quiet: bool) -> Result<(u64, f64, f64)> {
     let index = read_input_index(input, quiet)?;
     let scan_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let mut src = InputSource {
-        messages: IndexedMessages::open_with_summary(
-            input,
-            &index.summary,
-            &["/imu", "/odometer", "/marker_pass"],
-            None,
-            Order::Forward,
-        )?,
-        check: NavCheck::new(index.check, false),
-        notes: None,
-        batch: BATCH,
-        correction: None,
-        slot: None,
-        forward: None,
-    };
+    let mut src = InputSource::forward(input, &index)?;
     let mut n = 0u64;
     while let Some(m) = src.messages.next_message_into(&mut src.slot)? {
         if src.check.check(m).is_some() {
