@@ -54,7 +54,7 @@ pub fn align_run(input: &Path, survey_path: &Path) -> Result<AlignReport> {
     let summary = read_summary(input)?;
     crate::io::require_topics(input, &summary, &["/imu", "/odometer"])?;
     let meta = crate::io::scan::metadata_of(input, &summary, "pignav.run")?.unwrap_or_default();
-    let mut check = NavCheck::new(CheckConfig::from_run_metadata(&meta), false);
+    let mut check = NavCheck::new(CheckConfig::from_run_metadata(&meta));
     let mut bins = TrapBins::default();
     let mut recent: VecDeque<ImuIncrement> = VecDeque::new();
     let mut first_ticks: Option<crate::pipeline::validate::Ticks> = None;

@@ -108,7 +108,7 @@ pub fn calibrate(stand: &Path, output: &Path, opts: &CalibrateOptions) -> Result
     let cfg = CalibConfig::default();
     let check = CheckConfig::from_run_metadata(&meta);
     let each = |f: &mut ImuVisitor| -> Result<()> {
-        let mut nav_check = NavCheck::new(check, false);
+        let mut nav_check = NavCheck::new(check);
         for m in
             IndexedMessages::open_with_summary(stand, &summary, &["/imu"], None, Order::Forward)?
         {

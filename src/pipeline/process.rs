@@ -329,7 +329,7 @@ impl InputSource {
                 None,
                 Order::Forward,
             )?,
-            check: NavCheck::new(index.check, false),
+            check: NavCheck::new(index.check),
             notes: None,
             batch: BATCH,
             correction: None,
@@ -387,8 +387,7 @@ impl Source for InputSource {
             f.finish()?;
         }
         if !more && let Some(n) = self.notes.take() {
-            let check =
-                std::mem::replace(&mut self.check, NavCheck::new(Default::default(), false));
+            let check = std::mem::replace(&mut self.check, NavCheck::new(Default::default()));
             if let Ok(mut v) = n.lock() {
                 *v = check.finish();
             }

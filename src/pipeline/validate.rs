@@ -177,10 +177,10 @@ impl Notes {
     }
 }
 
-/// The checker of one pass (forward or reverse time order).
+/// The checker of the navigation topics, read in time order (the backward
+/// pass reads the forward read's checked samples back, `input_spill`).
 pub struct NavCheck {
     cfg: CheckConfig,
-    reverse: bool,
     last_imu_ns: Option<u64>,
     last_odo: Option<(u64, Vec<i64>)>,
     tick_offset: Vec<i64>,
@@ -190,10 +190,9 @@ pub struct NavCheck {
 }
 
 impl NavCheck {
-    pub fn new(cfg: CheckConfig, reverse: bool) -> Self {
+    pub fn new(cfg: CheckConfig) -> Self {
         Self {
             cfg,
-            reverse,
             last_imu_ns: None,
             last_odo: None,
             tick_offset: vec![],
@@ -203,13 +202,9 @@ impl NavCheck {
         }
     }
 
-    /// The time step from the previous sample, positive in the pass's direction.
-    fn step(&self, prev: u64, t: u64) -> i128 {
-        if self.reverse {
-            prev as i128 - t as i128
-        } else {
-            t as i128 - prev as i128
-        }
+    /// The time step from the previous sample.
+    fn step(prev: u64, t: u64) -> i128 {
+        t as i128 - prev as i128
     }
 
     /// Checks one message; `None` when it is excluded (or not a navigation topic).
@@ -336,7 +331,7 @@ impl NavCheck {
             return None;
         }
         if let Some(prev) = self.last_imu_ns {
-            let step = self.step(prev, t);
+            let step = Self::step(prev, t);
             if step <= 0 {
                 self.notes.fault(
                     T,
@@ -360,7 +355,7 @@ impl NavCheck {
                 return None;
             }
             if step * 2 > interval_ns * 3 {
-                let (from, to) = if self.reverse { (t, prev) } else { (prev, t) };
+                let (from, to) = (prev, t);
                 let missing = (step as f64 / interval_ns as f64).round() as u64 - 1;
                 self.notes.note(
                     T,
@@ -430,7 +425,7 @@ impl NavCheck {
         // buffer reused: this runs for every odometer sample).
         let mut last = self.last_odo.take();
         if let Some((prev_t, prev_raw)) = &last {
-            let step = self.step(*prev_t, t);
+            let step = Self::step(*prev_t, t);
             if step <= 0 {
                 self.notes.fault(
                     T,
@@ -447,11 +442,7 @@ impl NavCheck {
                 for (w, (&cur, &prev)) in s.ticks.iter().zip(prev_raw).enumerate() {
                     let d = cur as i128 - prev as i128;
                     if d.abs() > limit {
-                        let (from, to) = if self.reverse {
-                            (cur, prev)
-                        } else {
-                            (prev, cur)
-                        };
+                        let (from, to) = (prev, cur);
                         self.notes.note(
                             T,
                             "counter",
