@@ -200,7 +200,7 @@ pub(crate) struct Sink<W: Write> {
     /// the (log time, offset) of its messages.
     chunk: Vec<u8>,
     chunk_times: Option<(u64, u64)>,
-    chunk_index: BTreeMap<u16, Vec<(u64, u64)>>,
+    chunk_index: MessageIndex,
     /// Scratch: the compressed chunk, an encoded record.
     compressed: Vec<u8>,
     scratch: Vec<u8>,
@@ -470,7 +470,7 @@ impl<W: Write> Sink<W> {
         crc: u32,
         name: &'static str,
         times: Option<(u64, u64)>,
-        index: BTreeMap<u16, Vec<(u64, u64)>>,
+        index: MessageIndex,
     ) -> anyhow::Result<()> {
         let (start, end) = times.unwrap_or((0, 0));
         let mut body = std::mem::take(&mut self.scratch);
@@ -510,7 +510,7 @@ impl<W: Write> Sink<W> {
         uncompressed_size: u64,
         start_ns: u64,
         end_ns: u64,
-        mut index: BTreeMap<u16, Vec<(u64, u64)>>,
+        mut index: MessageIndex,
     ) -> anyhow::Result<()> {
         let offset = self.pos;
         let len = (head.len() + records.len()) as u64;
@@ -565,7 +565,7 @@ impl<W: Write> Sink<W> {
             bail!("a copied chunk's body is shorter than its header");
         }
         let mut times = None;
-        let mut index: BTreeMap<u16, Vec<(u64, u64)>> = BTreeMap::new();
+        let mut index: MessageIndex = BTreeMap::new();
         for e in &c.entries {
             widen(&mut times, e.log_time_ns);
             widen(&mut self.time_range, e.log_time_ns);

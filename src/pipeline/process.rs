@@ -41,7 +41,7 @@ use crate::pipeline::input_spill::{InputSpill, InputSpillWriter, ReverseInputs};
 use crate::pipeline::validate::{CheckConfig, Checked, NavCheck, Ticks};
 use crate::progress::Progress;
 use crate::report::evaluate::{Percentiles, SPACING_CLASSES_M};
-use crate::smooth::{LeaveOneOut, leave_one_out, solution_p80};
+use crate::smooth::{LeaveOneOut, ResidualNoise, leave_one_out};
 
 /// Which corrections the solution uses (contract §5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -2094,8 +2094,9 @@ struct InputIndex {
     correction: Option<crate::calib::ImuCorrection>,
 }
 
-/// One pass: read the navigation topics (forward, or in reverse over `range`),
-/// run `stage`, spill its records; returns the spill and the pass's results.
+/// One pass: `src`'s inputs (the input file forward, or the forward read's
+/// spill in reverse) through `stage`, its records spilled; returns the spill
+/// and the pass's results.
 #[allow(clippy::too_many_arguments)]
 fn run_pass<Src, S, const W: usize>(
     src: Src,
@@ -2836,26 +2837,25 @@ struct CrossValidation {
     classes: Vec<CrossValClass>,
 }
 
-/// The leave-one-out residual of every marker the backward filter checked,
-/// and their 50/80/95 % by spacing class.
 /// One spacing class's leave-one-out residuals: horizontal and vertical
-/// magnitudes, and the sums of their noise's variances (horizontal, vertical).
+/// magnitudes, and their noise.
 #[derive(Clone, Default)]
 struct ClassResiduals {
     h: Vec<f64>,
     v: Vec<f64>,
-    noise_ms: [f64; 2],
+    noise: ResidualNoise,
 }
 
 impl ClassResiduals {
     fn add(&mut self, r: &Vector3<f64>, noise_var: &Vector3<f64>) {
         self.h.push(r.x.hypot(r.y));
         self.v.push(r.z.abs());
-        self.noise_ms[0] += noise_var.x + noise_var.y;
-        self.noise_ms[1] += noise_var.z;
+        self.noise.add(noise_var);
     }
 }
 
+/// The leave-one-out residual of every marker the backward filter checked,
+/// and their 50/80/95 % by spacing class.
 fn cross_validation(
     backward: &[MarkerOutcome],
     all: &[&MarkerOutcome],
@@ -2922,16 +2922,13 @@ fn cross_validation(
         .zip(SPACING_CLASSES_M)
         .filter(|(c, _)| !c.h.is_empty())
         .map(|(mut c, max_spacing_m)| {
-            let (n, h, v) = (
-                c.h.len() as f64,
-                Percentiles::of(&mut c.h),
-                Percentiles::of(&mut c.v),
-            );
+            let (h, v) = (Percentiles::of(&mut c.h), Percentiles::of(&mut c.v));
+            let (solution_h80_m, solution_v80_m) = c.noise.solution_p80(h.p80, v.p80);
             CrossValClass {
                 max_spacing_m,
                 markers: c.h.len(),
-                solution_h80_m: solution_p80(h.p80, c.noise_ms[0] / n, 2),
-                solution_v80_m: solution_p80(v.p80, c.noise_ms[1] / n, 1),
+                solution_h80_m,
+                solution_v80_m,
                 horizontal_m: h,
                 vertical_m: v,
             }

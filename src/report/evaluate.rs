@@ -13,7 +13,7 @@ use crate::earth::{Geodetic, ecef_to_enu_matrix, geodetic_to_ecef};
 use crate::io::{IndexedMessages, Order, read_summary};
 use crate::markers::{MarkerKind, Survey};
 use crate::msg::{MarkerPass, MarkerResidual, NavState};
-use crate::smooth::solution_p80;
+use crate::smooth::ResidualNoise;
 
 /// Upper bounds of the marker-spacing classes, m (issue: <=600, <=1100, <=1600, <=2500, <=7000).
 pub const SPACING_CLASSES_M: [f64; 5] = [600.0, 1100.0, 1600.0, 2500.0, 7000.0];
@@ -136,9 +136,7 @@ fn crossval_check(solution: &Path, truth: &Path, survey: &Survey) -> Result<Opti
     let mut tru = IndexedMessages::open(truth, &["/truth/nav"], None, Order::Forward)?;
     let mut prev: Option<NavState> = None;
     let (mut rh, mut th, mut rv, mut tv) = (vec![], vec![], vec![], vec![]);
-    // Sums of the residuals' noise variances, horizontal and vertical.
-    let mut noise = [0.0; 2];
-    let mut with_noise = 0usize;
+    let mut noise = ResidualNoise::default();
     let mut i = 0;
     while let Some(m) = tru.next_message()? {
         let b: NavState = m.decode()?;
@@ -165,9 +163,7 @@ fn crossval_check(solution: &Path, truth: &Path, survey: &Survey) -> Result<Opti
             th.push(err.x.hypot(err.y));
             tv.push(err.z.abs());
             if let Some(n) = &r.noise_sigma_enu_m {
-                with_noise += 1;
-                noise[0] += n.x * n.x + n.y * n.y;
-                noise[1] += n.z * n.z;
+                noise.add(&nalgebra::Vector3::new(n.x * n.x, n.y * n.y, n.z * n.z));
             }
         }
         prev = Some(b);
@@ -177,16 +173,16 @@ fn crossval_check(solution: &Path, truth: &Path, survey: &Survey) -> Result<Opti
     }
     let n = rh.len();
     let (r_h80, r_v80) = (Percentiles::of(&mut rh).p80, Percentiles::of(&mut rv).p80);
-    let all_noise = with_noise == n;
-    let nf = n as f64;
+    // Only when every residual carries its noise's sigma.
+    let solution = (noise.count() == n).then(|| noise.solution_p80(r_h80, r_v80));
     Ok(Some(CrossValCheck {
         markers: n,
         residual_h80_m: r_h80,
         true_error_h80_m: Percentiles::of(&mut th).p80,
         residual_v80_m: r_v80,
         true_error_v80_m: Percentiles::of(&mut tv).p80,
-        solution_h80_m: all_noise.then(|| solution_p80(r_h80, noise[0] / nf, 2)),
-        solution_v80_m: all_noise.then(|| solution_p80(r_v80, noise[1] / nf, 1)),
+        solution_h80_m: solution.map(|s| s.0),
+        solution_v80_m: solution.map(|s| s.1),
     }))
 }
 

@@ -72,6 +72,42 @@ pub fn solution_p80(residual_p80_m: f64, noise_ms_m2: f64, dims: usize) -> f64 {
     (residual_p80_m.powi(2) - k * noise_ms_m2).max(0.0).sqrt()
 }
 
+/// The noise of a set of leave-one-out residuals: its variances (E, N, U,
+/// m²) summed, to take it out of the residuals' 80 % levels with
+/// [`solution_p80`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ResidualNoise {
+    horizontal_m2: f64,
+    vertical_m2: f64,
+    count: usize,
+}
+
+impl ResidualNoise {
+    pub fn add(&mut self, var_enu_m2: &Vector3<f64>) {
+        self.horizontal_m2 += var_enu_m2.x + var_enu_m2.y;
+        self.vertical_m2 += var_enu_m2.z;
+        self.count += 1;
+    }
+
+    /// Residuals whose noise was added.
+    pub fn count(&self) -> usize {
+        self.count
+    }
+
+    /// The solution's own H80 and V80 from the residuals' (of the same
+    /// markers); 0 and 0 for no markers.
+    pub fn solution_p80(&self, residual_h80_m: f64, residual_v80_m: f64) -> (f64, f64) {
+        if self.count == 0 {
+            return (0.0, 0.0);
+        }
+        let n = self.count as f64;
+        (
+            solution_p80(residual_h80_m, self.horizontal_m2 / n, 2),
+            solution_p80(residual_v80_m, self.vertical_m2 / n, 1),
+        )
+    }
+}
+
 /// Leave-one-out residual of `fix` (noise covariance `r`, ENU m²) against the
 /// forward prediction (`x_f`, `p_f`) and the backward one (`x_b`, `p_b`),
 /// merged as in [`merge`]: e = e_f + P_f (P_f + P_b)⁻¹ (e_b − e_f),
