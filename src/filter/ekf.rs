@@ -1,7 +1,7 @@
 //! The closed-loop error-state Kalman filter around the strapdown mechanization
 //! (mission brief: "both the forward and the backward filters feed their
 //! estimates back into the inertial dead reckoning"). One type serves both
-//! directions of time: backward, the mechanization runs `step_backward` and
+//! directions of time: backward, the mechanization runs `step_backward` (on an `EarthCache`) and
 //! the error dynamics use Φ(−Δt).
 //!
 //! Sensor errors are compensated before the mechanization with the current
@@ -25,7 +25,7 @@ use super::model::{
 };
 use super::ud::UdCovariance;
 use crate::earth::{Geodetic, meridian_radius_m, prime_vertical_radius_m};
-use crate::ins::{ImuIncrement, NavState, step_backward, step_forward};
+use crate::ins::{EarthCache, ImuIncrement, NavState};
 
 /// Velocity random walk while the IMU is silent (a gap), m/s/√s: the speed
 /// of a pig wanders by a few tenths of m/s over a minute or so (0.4 m/s 1σ
@@ -214,6 +214,8 @@ pub struct Ekf {
     p: Covariance,
     cfg: FilterConfig,
     prev: Option<ImuIncrement>,
+    /// The mechanization's Earth terms, kept between steps.
+    earth: EarthCache,
     /// Compensation: gyro and accelerometer bias (constant and Gauss–Markov parts).
     pub gyro_bias_rad_s: Vector3<f64>,
     pub gyro_gm_rad_s: Vector3<f64>,
@@ -411,6 +413,7 @@ impl Ekf {
             p,
             cfg,
             prev: None,
+            earth: EarthCache::default(),
             gyro_bias_rad_s: Vector3::zeros(),
             gyro_gm_rad_s: Vector3::zeros(),
             accel_bias_m_s2: Vector3::zeros(),
@@ -474,8 +477,8 @@ impl Ekf {
         let v0_b = self.state.att.inverse() * self.state.vel_enu_m_s;
         let att0 = self.state.att;
         self.state = match self.direction {
-            Direction::Forward => step_forward(&self.state, p.as_ref(), &c),
-            Direction::Backward => step_backward(&self.state, p.as_ref(), &c),
+            Direction::Forward => self.earth.forward(&self.state, p.as_ref(), &c),
+            Direction::Backward => self.earth.backward(&self.state, p.as_ref(), &c),
         };
         let v1_b = self.state.att.inverse() * self.state.vel_enu_m_s;
         if self.position_mode() {

@@ -390,42 +390,68 @@ pub fn step_forward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncremen
 /// same Earth-term formulas and the same first-order update for the terms
 /// at the mid position (here from the end position).
 pub fn step_backward(s: &NavState, prev: Option<&ImuIncrement>, cur: &ImuIncrement) -> NavState {
+    let lin = EarthLin::new(s.pos.lat_rad, s.pos.height_m);
+    backward_with(s, prev, cur, &lin)
+}
+
+/// The backward step with the Earth terms from `lin` (an anchor near the
+/// end position `s`): a fixed-point iteration on the start state so that
+/// the forward equations map it onto `s`, the first pass with the anchor's
+/// terms as they are, the others with those at the mid position. Only the
+/// start's position and velocity feed the next pass, so the attitude is
+/// formed once, from the last pass's ζ.
+#[inline(always)]
+fn backward_with(
+    s: &NavState,
+    prev: Option<&ImuIncrement>,
+    cur: &ImuIncrement,
+    lin: &EarthLin,
+) -> NavState {
     let (phi, dv_b) = compensate(prev, cur);
     let dt = cur.dt_s;
     let t_prev = cur.t_ns.saturating_sub((dt * 1e9).round() as u64);
-    let lin = EarthLin::new(s.pos.lat_rad, s.pos.height_m);
-    // C_b^n(k) with the body rotation undone, the same in every iteration.
+    // C_b^n(k) with the body rotation undone, the same in every pass, and
+    // the velocity increment resolved with it.
     let att_b = s.att * rot(-phi);
-    // Fixed-point iteration on the start state (pos0, vel0, att0) so that the
-    // forward equations map it onto `s`.
-    let mut start = NavState { t_ns: t_prev, ..*s };
+    let u_b = att_b * dv_b;
+    let mut pos = s.pos;
+    let mut vel0 = s.vel_enu_m_s;
+    let mut zeta = Vector3::zeros();
     for it in 0..PASSES + 1 {
         let e = if it == 0 {
             lin.at
         } else {
             lin.near(
-                0.5 * (s.pos.lat_rad + start.pos.lat_rad),
-                0.5 * (s.pos.height_m + start.pos.height_m),
+                0.5 * (s.pos.lat_rad + pos.lat_rad),
+                0.5 * (s.pos.height_m + pos.height_m),
             )
         };
-        let mid_vel = 0.5 * (start.vel_enu_m_s + s.vel_enu_m_s);
-        let (zeta, accel) = e.rates(&mid_vel, dt);
-        let att0 = rot(zeta) * att_b;
-        let dv_n = rotate_half_back(&zeta, &(att0 * dv_b));
-        let vel0 = s.vel_enu_m_s - dv_n - accel * dt;
+        let mid_vel = 0.5 * (vel0 + s.vel_enu_m_s);
+        let accel;
+        (zeta, accel) = e.rates(&mid_vel, dt);
+        // (I − ½[ζ×]) C(ζ) u_b, C(ζ) = rot(ζ) the frame rotation: to
+        // second order u_b + ½ ζ × u_b, the omitted terms O(|ζ|³) below
+        // 1e-18 relative for |ζ| < 1e-6 (ζ ≈ 4e-7 rad at 200 Hz);
+        // evaluated in full for longer steps.
+        let dv_n = if zeta.norm_squared() < 1e-12 {
+            u_b + 0.5 * zeta.cross(&u_b)
+        } else {
+            rotate_half_back(&zeta, &(rot(zeta) * u_b))
+        };
+        vel0 = s.vel_enu_m_s - dv_n - accel * dt;
         let r = e.pos_increment(&mid_vel, dt);
-        start = NavState {
-            t_ns: t_prev,
-            pos: Geodetic {
-                lat_rad: s.pos.lat_rad - r.x,
-                lon_rad: s.pos.lon_rad - r.y,
-                height_m: s.pos.height_m - r.z,
-            },
-            vel_enu_m_s: vel0,
-            att: renormalize(att0),
+        pos = Geodetic {
+            lat_rad: s.pos.lat_rad - r.x,
+            lon_rad: s.pos.lon_rad - r.y,
+            height_m: s.pos.height_m - r.z,
         };
     }
-    start
+    NavState {
+        t_ns: t_prev,
+        pos,
+        vel_enu_m_s: vel0,
+        att: renormalize(rot(zeta) * att_b),
+    }
 }
 
 /// Number of predictor–corrector passes of the forward step (the backward
@@ -449,44 +475,36 @@ fn sin_cos_add(sin: f64, cos: f64, d: f64) -> (f64, f64) {
 /// before `Strapdown` re-evaluates them.
 const SIN_COS_ADD_MAX_RAD: f64 = 1e-4;
 
-/// Runs the mechanization over a stream of samples, remembering the previous
-/// one for the coning and sculling terms.
-///
-/// It keeps the Earth terms and their derivatives at an anchor position and
-/// takes every step's terms (start and mid position) from them by the
-/// first-order update (`EarthLin`, a few multiply–adds); the anchor, with
-/// its sqrt and divisions, is renewed only when the start has used half its
-/// range, and its sin/cos come by angle addition from an exact `sin_cos` at
-/// most 1e-4 rad (640 m) away. The result equals `step_forward` to rounding
-/// (~1e-16 relative in the Earth terms), and `step_backward` inverts both.
+/// The Earth terms of the recent steps, kept between steps: the terms and
+/// their derivatives at an anchor position, every step's terms (start and
+/// mid position) taken from them by the first-order update (`EarthLin`, a
+/// few multiply–adds). The anchor, with its sqrt and divisions, is renewed
+/// only when the step's known end of the interval (the start forward, the
+/// end backward) has used half its range, and its sin/cos come by angle
+/// addition from an exact `sin_cos` at most 1e-4 rad (640 m) away. The steps
+/// equal `step_forward` and `step_backward` to rounding (~1e-16 relative in
+/// the Earth terms); a state changed between steps (a filter's correction)
+/// is simply the next step's start.
 #[derive(Clone, Debug)]
-pub struct Strapdown {
-    pub state: NavState,
-    prev: Option<ImuIncrement>,
-    /// Path length integrated from |v| (trapezoid), m.
-    pub distance_m: f64,
+pub struct EarthCache {
     /// Anchor of the Earth terms (latitude NaN: none).
     earth: EarthLin,
     /// A latitude with its exact sin and cos (NaN: none).
     sin_cos_base: (f64, f64, f64),
-    /// A velocity and its norm.
-    speed: (Vector3<f64>, f64),
 }
 
-impl Strapdown {
-    pub fn new(state: NavState) -> Self {
-        let mut earth = EarthLin::new(state.pos.lat_rad, state.pos.height_m);
+impl Default for EarthCache {
+    fn default() -> Self {
+        let mut earth = EarthLin::new(0.0, 0.0);
         earth.lat_rad = f64::NAN;
         Self {
-            state,
-            prev: None,
-            distance_m: 0.0,
             earth,
             sin_cos_base: (f64::NAN, f64::NAN, f64::NAN),
-            speed: (state.vel_enu_m_s, state.vel_enu_m_s.norm()),
         }
     }
+}
 
+impl EarthCache {
     /// The anchor at (`lat_rad`, `height_m`): its sin/cos by angle addition
     /// from an exact `sin_cos` at most 1e-4 rad (640 m) away, else a new base.
     #[cold]
@@ -504,16 +522,33 @@ impl Strapdown {
         EarthLin::from_sin_cos(lat_rad, height_m, sin, cos)
     }
 
-    /// Integrates one sample forward in time.
+    /// The anchor for a step whose known end is at `s`: a new one once `s`
+    /// has used half the anchor's range, so that the step's mid position
+    /// (< 2 cm away) is inside it too; every 20 steps or so at 3 m/s
+    /// northward, rarely otherwise.
+    #[inline(always)]
+    fn anchor(&mut self, s: &NavState) -> EarthLin {
+        let (lat, h) = (s.pos.lat_rad, s.pos.height_m);
+        if !self.earth.within(lat, h, 0.5) {
+            self.earth = self.rebase(lat, h);
+        }
+        self.earth
+    }
+
+    /// `step_forward` on the cached terms.
     #[inline]
-    pub fn forward(&mut self, cur: &ImuIncrement) {
+    pub fn forward(
+        &mut self,
+        s: &NavState,
+        prev: Option<&ImuIncrement>,
+        cur: &ImuIncrement,
+    ) -> NavState {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU has AVX, checked just above.
-            unsafe { self.forward_avx(cur) };
-            return;
+            return unsafe { self.forward_avx(s, prev, cur) };
         }
-        self.forward_impl(cur);
+        self.forward_impl(s, prev, cur)
     }
 
     /// `forward_impl` compiled with the AVX (VEX) encodings: three-operand
@@ -522,14 +557,93 @@ impl Strapdown {
     /// results to the bit (no fused multiply–add: Rust does not contract).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    fn forward_avx(&mut self, cur: &ImuIncrement) {
-        self.forward_impl(cur);
+    fn forward_avx(
+        &mut self,
+        s: &NavState,
+        prev: Option<&ImuIncrement>,
+        cur: &ImuIncrement,
+    ) -> NavState {
+        self.forward_impl(s, prev, cur)
     }
 
     #[inline(always)]
-    fn forward_impl(&mut self, cur: &ImuIncrement) {
+    fn forward_impl(
+        &mut self,
+        s: &NavState,
+        prev: Option<&ImuIncrement>,
+        cur: &ImuIncrement,
+    ) -> NavState {
+        let lin = self.anchor(s);
+        forward_with(s, prev, cur, &lin)
+    }
+
+    /// `step_backward` on the cached terms (AVX-encoded as `forward`).
+    #[inline]
+    pub fn backward(
+        &mut self,
+        s: &NavState,
+        prev: Option<&ImuIncrement>,
+        cur: &ImuIncrement,
+    ) -> NavState {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX, checked just above.
+            return unsafe { self.backward_avx(s, prev, cur) };
+        }
+        self.backward_impl(s, prev, cur)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn backward_avx(
+        &mut self,
+        s: &NavState,
+        prev: Option<&ImuIncrement>,
+        cur: &ImuIncrement,
+    ) -> NavState {
+        self.backward_impl(s, prev, cur)
+    }
+
+    #[inline(always)]
+    fn backward_impl(
+        &mut self,
+        s: &NavState,
+        prev: Option<&ImuIncrement>,
+        cur: &ImuIncrement,
+    ) -> NavState {
+        let lin = self.anchor(s);
+        backward_with(s, prev, cur, &lin)
+    }
+}
+
+/// Runs the mechanization over a stream of samples, remembering the previous
+/// one for the coning and sculling terms, on an [`EarthCache`].
+#[derive(Clone, Debug)]
+pub struct Strapdown {
+    pub state: NavState,
+    prev: Option<ImuIncrement>,
+    /// Path length integrated from |v| (trapezoid), m.
+    pub distance_m: f64,
+    earth: EarthCache,
+    /// A velocity and its norm.
+    speed: (Vector3<f64>, f64),
+}
+
+impl Strapdown {
+    pub fn new(state: NavState) -> Self {
+        Self {
+            state,
+            prev: None,
+            distance_m: 0.0,
+            earth: EarthCache::default(),
+            speed: (state.vel_enu_m_s, state.vel_enu_m_s.norm()),
+        }
+    }
+
+    /// Integrates one sample forward in time.
+    #[inline]
+    pub fn forward(&mut self, cur: &ImuIncrement) {
         let s = self.state;
-        let (lat, h) = (s.pos.lat_rad, s.pos.height_m);
         // |v| at the start: the one computed at the end of the previous step
         // unless the state was changed since.
         let v0 = if s.vel_enu_m_s == self.speed.0 {
@@ -537,13 +651,7 @@ impl Strapdown {
         } else {
             s.vel_enu_m_s.norm()
         };
-        // A new anchor once the start has used half the anchor's range, so
-        // that the step's mid position (< 2 cm on) is inside it too: every
-        // 20 steps or so at 3 m/s northward, rarely otherwise.
-        if !self.earth.within(lat, h, 0.5) {
-            self.earth = self.rebase(lat, h);
-        }
-        self.state = forward_with(&s, self.prev.as_ref(), cur, &self.earth);
+        self.state = self.earth.forward(&s, self.prev.as_ref(), cur);
         let v1 = self.state.vel_enu_m_s.norm();
         self.speed = (self.state.vel_enu_m_s, v1);
         self.distance_m += 0.5 * (v0 + v1) * cur.dt_s;
@@ -748,21 +856,71 @@ mod tests {
         assert!(max_dp < 1e-8, "{max_dp} m");
         assert!((s.vel_enu_m_s - sd.state.vel_enu_m_s).norm() < 1e-11);
         assert!(attitude_difference_rad(&s.att, &sd.state.att) < 1e-13);
-        // The portable code path gives the same bits as the dispatched one.
-        let mut plain = Strapdown::new(start);
-        let mut fast = Strapdown::new(start);
-        for smp in &samples[..2000] {
-            plain.forward_impl(smp);
-            fast.forward(smp);
+        // The portable code path gives the same bits as the dispatched one,
+        // in both directions of time.
+        let (mut plain, mut fast) = (EarthCache::default(), EarthCache::default());
+        let (mut a, mut b) = (start, start);
+        for k in 0..2000usize {
+            let p = k.checked_sub(1).map(|j| &samples[j]);
+            a = plain.forward_impl(&a, p, &samples[k]);
+            b = fast.forward(&b, p, &samples[k]);
         }
-        assert_eq!(plain.state, fast.state);
-        assert_eq!(plain.distance_m, fast.distance_m);
+        assert_eq!(a, b);
+        for k in (0..2000usize).rev() {
+            let p = k.checked_sub(1).map(|j| &samples[j]);
+            a = plain.backward_impl(&a, p, &samples[k]);
+            b = fast.backward(&b, p, &samples[k]);
+        }
+        assert_eq!(a, b);
         // An external change of the state (a filter correction) is picked up.
         sd.state.pos.lat_rad += 1e-5;
         s = sd.state;
         sd.forward(&samples[0]);
         s = step_forward(&s, Some(&samples[samples.len() - 1]), &samples[0]);
         assert_eq!(s, sd.state);
+    }
+
+    #[test]
+    fn cached_backward_step_equals_step_backward_to_rounding() {
+        // As `strapdown_equals_step_forward_to_rounding`, in reverse time
+        // from the end of a northward run (the anchor renewed every ~20
+        // steps): the same bounds, the first-order Earth terms being exact
+        // to ~1e-16 relative.
+        let end = NavState {
+            t_ns: 100_000_000_000,
+            pos: Geodetic::from_deg(52.0, 48.0, 100.0),
+            vel_enu_m_s: Vector3::new(1.0, 2.8, 0.3),
+            att: quat_from_euler(&Euler {
+                heading_rad: 0.35,
+                pitch_rad: 0.1,
+                roll_rad: -0.02,
+            }),
+        };
+        let samples: Vec<ImuIncrement> = (1..=20_000u64)
+            .map(|k| {
+                let t = k as f64 * 0.005;
+                ImuIncrement {
+                    t_ns: k * 5_000_000,
+                    dt_s: 0.005,
+                    dtheta_rad: Vector3::new(0.01 * (0.9 * t).sin(), 0.02, 0.05) * 0.005,
+                    dv_m_s: Vector3::new(0.05 * (0.2 * t).sin(), 0.03, 9.81) * 0.005,
+                }
+            })
+            .collect();
+        let mut cache = EarthCache::default();
+        let (mut a, mut s) = (end, end);
+        let mut max_dp = 0.0f64;
+        for k in (0..samples.len()).rev() {
+            let p = k.checked_sub(1).map(|j| &samples[j]);
+            a = cache.backward(&a, p, &samples[k]);
+            s = step_backward(&s, p, &samples[k]);
+            let (h, v) = position_difference_m(&s.pos, &a.pos);
+            max_dp = max_dp.max(h).max(v);
+        }
+        assert!(max_dp < 1e-8, "{max_dp} m");
+        assert!((s.vel_enu_m_s - a.vel_enu_m_s).norm() < 1e-11);
+        assert!(attitude_difference_rad(&s.att, &a.att) < 1e-13);
+        assert_eq!(a.t_ns, s.t_ns);
     }
 
     #[test]
