@@ -118,12 +118,37 @@ impl Maxima {
     }
 }
 
-/// Time update then the scalar updates; U-D vs Joseph.
-fn ud_vs_joseph<const N: usize>(cases: u32) {
+/// Time update then the scalar updates; U-D vs Joseph. With `diagonal_from`
+/// < N, rows of Φ from it on keep only their diagonal, and every other one
+/// of them has q = 0 (the shape of the filter's sensor-error states: random
+/// constants and Gauss–Markov parts), and the rows before it start with
+/// i mod 4 zeros (so a row can start later than the rows after it): the
+/// time update skips such structural zeros.
+fn ud_vs_joseph<const N: usize>(cases: u32, diagonal_from: usize) {
     let max = Maxima::default();
     let mut runner = TestRunner::new(runner_config(cases));
+    let shaped = problem::<N>().prop_map(move |mut pr| {
+        if diagonal_from < N {
+            for i in 0..diagonal_from {
+                for j in 0..i % 4 {
+                    pr.phi[(i, j)] = 0.0;
+                }
+            }
+        }
+        for i in diagonal_from..N {
+            for j in 0..N {
+                if j != i {
+                    pr.phi[(i, j)] = 0.0;
+                }
+            }
+            if (i - diagonal_from).is_multiple_of(2) {
+                pr.q[i] = 0.0;
+            }
+        }
+        pr
+    });
     runner
-        .run(&problem::<N>(), |pr| {
+        .run(&shaped, |pr| {
             let mut ud = UdCovariance::from_covariance(&pr.p0)
                 .ok_or_else(|| TestCaseError::reject("not PD"))?;
             let mut jf = JosephFilter::new(pr.p0);
@@ -181,12 +206,17 @@ fn ud_vs_joseph<const N: usize>(cases: u32) {
 
 #[test]
 fn ud_matches_joseph_n6() {
-    ud_vs_joseph::<6>(512);
+    ud_vs_joseph::<6>(512, 6);
 }
 
 #[test]
 fn ud_matches_joseph_n18() {
-    ud_vs_joseph::<18>(256);
+    ud_vs_joseph::<18>(256, 18);
+}
+
+#[test]
+fn ud_matches_joseph_n18_with_diagonal_sensor_rows() {
+    ud_vs_joseph::<18>(256, 6);
 }
 
 /// from_covariance(P).covariance() = P to 1e-12 relative.

@@ -257,6 +257,16 @@ impl<const N: usize> UdCovariance<N> {
                 wb[(p, j)] = gt[(k, j)];
             }
         }
+        // First non-zero entry of each row of Φ U (column of wa): rows of
+        // states with a diagonal Φ row (the sensor errors' random constants
+        // and Gauss–Markov parts) are zero before their own index, and stay
+        // so, since row j only receives multiples of rows k > j, each zero
+        // before its own start. The products skip those zeros.
+        let mut lo_a = [N; N];
+        for (i, lo) in lo_a.iter_mut().enumerate() {
+            let col = &wa.as_slice()[i * N..(i + 1) * N];
+            *lo = col.iter().position(|&x| x != 0.0).unwrap_or(N);
+        }
         let mut u = SMatrix::<f64, N, N>::identity();
         let mut d = SVector::<f64, N>::zeros();
         for j in (0..N).rev() {
@@ -272,7 +282,8 @@ impl<const N: usize> UdCovariance<N> {
             for p in lo..m {
                 cb[p] = wb[(p, j)] * q[p];
             }
-            let dj = wa.column(j).dot(&ca) + dot_range(&wb, j, &cb, lo, m);
+            let la = lo_a[j];
+            let dj = dot_range(&wa, j, &ca, la, N) + dot_range(&wb, j, &cb, lo, m);
             if !dj.is_finite() {
                 return Err(UdError::NonFiniteTimeUpdate);
             }
@@ -284,9 +295,10 @@ impl<const N: usize> UdCovariance<N> {
             let inv_dj = 1.0 / dj;
             for i in 0..j {
                 // u⁺_ij = w_iᵀ D̃ w_j / d⁺_j ; w_i ← w_i − u⁺_ij w_j
-                let uij = (wa.column(i).dot(&ca) + dot_range(&wb, i, &cb, lo, m)) * inv_dj;
+                let uij = (dot_range(&wa, i, &ca, la, N) + dot_range(&wb, i, &cb, lo, m)) * inv_dj;
                 u[(i, j)] = uij;
-                axpy_column(&mut wa, i, j, -uij, 0, N);
+                axpy_column(&mut wa, i, j, -uij, la, N);
+                lo_a[i] = lo_a[i].min(la);
                 axpy_column(&mut wb, i, j, -uij, lo, m);
             }
         }
