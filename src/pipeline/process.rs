@@ -221,7 +221,8 @@ impl Input {
 /// What the forward read leaves at the end of its stream: its finished
 /// input spill (for the backward pass), every checked marker pass (time,
 /// id; for pass 3), so neither reads the file again, and check-markers'
-/// record (made on the read's thread, off the forward filter's).
+/// record (made on a stage of its own, [`ForwardReadWork`], off the read's
+/// and the forward filter's threads).
 #[derive(Default)]
 struct ForwardRead {
     spill: Option<InputSpill>,
@@ -229,7 +230,11 @@ struct ForwardRead {
     marker_passes: Option<MarkerPasses>,
 }
 
-/// The forward read's own work beside decoding (see [`ForwardRead`]).
+/// The forward read's own work beside decoding (see [`ForwardRead`]): a
+/// stage between the read and the forward filter that passes the batches
+/// on unchanged. On the read's thread it made the read the forward pass's
+/// bound (86 % of a core against the filter's 75 %; `perf` on the 114 km
+/// run, BENCHMARKS.md).
 struct ForwardReadWork {
     spill: Option<InputSpillWriter>,
     passes: Vec<(u64, String)>,
@@ -265,17 +270,38 @@ impl ForwardReadWork {
             self.passes.push((*t_ns, id.clone()));
         }
     }
+}
 
-    fn finish(self) -> Result<()> {
-        let spill = self.spill.map(InputSpillWriter::finish).transpose()?;
-        let marker_passes = Some(match self.marker_check {
+impl Stage for ForwardReadWork {
+    type In = Vec<Input>;
+    type Out = Vec<Input>;
+
+    fn process(&mut self, batch: Vec<Input>, out: &mut Emitter<Vec<Input>>) -> Result<()> {
+        batch.iter().for_each(|i| self.feed(i));
+        if let Some(w) = &mut self.spill {
+            w.push(&batch)?;
+        }
+        out.emit(batch)?;
+        Ok(())
+    }
+
+    fn finish(&mut self, _out: &mut Emitter<Vec<Input>>) -> Result<()> {
+        let spill = self
+            .spill
+            .take()
+            .map(InputSpillWriter::finish)
+            .transpose()?;
+        let marker_passes = Some(match self.marker_check.take() {
             Some(st) => st.finish(&self.input).map_err(|e| format!("{e:#}")),
-            None => Err(self.marker_check_error.unwrap_or_else(|| "not run".into())),
+            None => Err(self
+                .marker_check_error
+                .take()
+                .unwrap_or_else(|| "not run".into())),
         });
         if let Ok(mut s) = self.slot.lock() {
             *s = ForwardRead {
                 spill,
-                passes: self.passes,
+                passes: std::mem::take(&mut self.passes),
                 marker_passes,
             };
         }
@@ -312,14 +338,11 @@ struct InputSource {
     correction: Option<crate::calib::ImuCorrection>,
     /// The message being decoded (its buffer reused for the next).
     slot: Option<crate::io::RawMessage>,
-    /// The forward read's own work: the input spill for the backward pass
-    /// ([`SpilledInputs`]), the marker passes, check-markers' stream.
-    forward: Option<ForwardReadWork>,
 }
 
 impl InputSource {
     /// The navigation topics of `input` in time order, checked, in batches
-    /// of [`BATCH`], uncorrected, with no notes kept and no forward work.
+    /// of [`BATCH`], uncorrected, with no notes kept.
     fn forward(input: &Path, index: &InputIndex) -> Result<Self> {
         Ok(Self {
             messages: IndexedMessages::open_with_summary(
@@ -334,7 +357,6 @@ impl InputSource {
             batch: BATCH,
             correction: None,
             slot: None,
-            forward: None,
         })
     }
 }
@@ -375,16 +397,7 @@ impl Source for InputSource {
             }
         }
         if !batch.is_empty() {
-            if let Some(f) = &mut self.forward {
-                batch.iter().for_each(|i| f.feed(i));
-                if let Some(w) = &mut f.spill {
-                    w.push(&batch)?;
-                }
-            }
             out.emit(batch)?;
-        }
-        if !more && let Some(f) = self.forward.take() {
-            f.finish()?;
         }
         if !more && let Some(n) = self.notes.take() {
             let check = std::mem::replace(&mut self.check, NavCheck::new(Default::default()));
@@ -1113,9 +1126,13 @@ impl Runner {
 /// What the filter stages emit.
 enum PassOut {
     Fwd(Box<[f64; FWD]>),
+    /// A forward record and the backward point at its time, for [`MergeStage`].
+    ToMerge(Box<ToMerge>),
     Merged(Box<[f64; MERGED]>),
     Aligned(AlignmentReport),
-    Done { runner: Box<Runner> },
+    Done {
+        runner: Box<Runner>,
+    },
 }
 
 // ---------------------------------------------------------------- pass 1
@@ -1271,39 +1288,78 @@ struct BackwardStage {
 }
 
 impl BackwardStage {
-    /// Merges every forward record at the current backward state time.
+    /// Passes every forward record at the current backward state time on to
+    /// the merge with the backward point there.
     fn merge_due(&mut self, outs: &mut Vec<PassOut>) -> Result<()> {
         let runner = self
             .runner
             .as_ref()
             .context("backward pass already finished")?;
         let t = runner.ekf.state.t_ns;
-        while let Some(rec) = &self.next_fwd {
+        while let Some(rec) = self.next_fwd.take() {
             let tf = rec[0].to_bits();
             if tf < t {
+                self.next_fwd = Some(rec);
                 break;
             }
             if tf == t {
-                let f = NavPoint::read(tf, &rec[1..1 + POINT]);
-                let pf = cov_read(&rec[1 + POINT..]);
                 let (bpt, pb) = runner.point();
-                let mut m = Box::new([0.0; MERGED]);
-                m[0] = rec[0];
-                let smoothed = match merge(&f.state, &pf, &bpt.state, &pb) {
-                    Some((s, ps)) => point_from(s, &ps, f.distance_m),
-                    None => f,
-                };
-                smoothed.write(&mut m[1..1 + POINT]);
-                f.write(&mut m[1 + POINT..1 + 2 * POINT]);
-                NavPoint {
-                    distance_m: f.distance_m,
-                    ..bpt
-                }
-                .write(&mut m[1 + 2 * POINT..]);
-                outs.push(PassOut::Merged(m));
+                outs.push(PassOut::ToMerge(Box::new(ToMerge { fwd: rec, bpt, pb })));
             }
             self.next_fwd = self.forward.next_record()?.map(Box::new);
         }
+        Ok(())
+    }
+}
+
+/// A forward record and the backward point (and its covariance) at its time.
+struct ToMerge {
+    fwd: Box<[f64; FWD]>,
+    bpt: NavPoint,
+    pb: Cov9,
+}
+
+impl ToMerge {
+    /// The merged record: time, smoothed, forward and backward points (the
+    /// backward one with the forward chainage).
+    fn merged(&self) -> Box<[f64; MERGED]> {
+        let rec = &self.fwd;
+        let tf = rec[0].to_bits();
+        let f = NavPoint::read(tf, &rec[1..1 + POINT]);
+        let pf = cov_read(&rec[1 + POINT..]);
+        let mut m = Box::new([0.0; MERGED]);
+        m[0] = rec[0];
+        let smoothed = match merge(&f.state, &pf, &self.bpt.state, &self.pb) {
+            Some((s, ps)) => point_from(s, &ps, f.distance_m),
+            None => f,
+        };
+        smoothed.write(&mut m[1..1 + POINT]);
+        f.write(&mut m[1 + POINT..1 + 2 * POINT]);
+        NavPoint {
+            distance_m: f.distance_m,
+            ..self.bpt
+        }
+        .write(&mut m[1 + 2 * POINT..]);
+        m
+    }
+}
+
+/// The merge of the forward and backward solutions (`smooth::merge`), on a
+/// stage of its own after the backward filter: on the filter's thread it
+/// was a tenth of the backward pass, which bounds the run.
+struct MergeStage;
+
+impl Stage for MergeStage {
+    type In = Vec<PassOut>;
+    type Out = Vec<PassOut>;
+
+    fn process(&mut self, mut batch: Vec<PassOut>, out: &mut Emitter<Vec<PassOut>>) -> Result<()> {
+        for o in &mut batch {
+            if let PassOut::ToMerge(t) = o {
+                *o = PassOut::Merged(t.merged());
+            }
+        }
+        out.emit(batch)?;
         Ok(())
     }
 }
@@ -1369,6 +1425,7 @@ impl<const W: usize> Sink for PassSink<W> {
             let rec: &[f64] = match &o {
                 PassOut::Fwd(r) => &r[..],
                 PassOut::Merged(r) => &r[..],
+                PassOut::ToMerge(_) => bail!("a backward record reached the spill unmerged"),
                 PassOut::Aligned(a) => {
                     self.alignment = Some(a.clone());
                     continue;
@@ -1688,25 +1745,35 @@ fn process_once(
                 notes: Some(Arc::clone(&input_notes)),
                 batch: opts.batch.max(1),
                 correction: index.correction,
-                forward: Some(ForwardReadWork {
-                    spill,
-                    passes: Vec::new(),
-                    // check-markers' odometric record of the passes, fed the
-                    // same inputs as the forward filter.
-                    marker_check: Some(Box::new(crate::cmd::check_markers::Stream::new(
-                        &launch_start,
-                        crate::align::baseline_heading_rad(&launch_start, &launch_end),
-                        meters_per_tick,
-                        wheel_radius_m,
-                    ))),
-                    marker_check_error: None,
-                    input: input.to_path_buf(),
-                    slot: Arc::clone(&forward_read),
-                }),
                 ..InputSource::forward(input, &index)?
             };
-            let (fwd_spill, alignment, fwd_done) = run_pass::<_, _, FWD>(
-                src, fwd_stage, "forward", &out_dir, "forward", false, span, opts, &timing,
+            let work = ForwardReadWork {
+                spill,
+                passes: Vec::new(),
+                // check-markers' odometric record of the passes, fed the
+                // same inputs as the forward filter.
+                marker_check: Some(Box::new(crate::cmd::check_markers::Stream::new(
+                    &launch_start,
+                    crate::align::baseline_heading_rad(&launch_start, &launch_end),
+                    meters_per_tick,
+                    wheel_radius_m,
+                ))),
+                marker_check_error: None,
+                input: input.to_path_buf(),
+                slot: Arc::clone(&forward_read),
+            };
+            let (fwd_spill, alignment, fwd_done) = run_pass::<_, _, _, MergeStage, FWD>(
+                src,
+                Some(work),
+                fwd_stage,
+                None,
+                "forward",
+                &out_dir,
+                "forward",
+                false,
+                span,
+                opts,
+                &timing,
             )?;
             let alignment = alignment.context("navigation never started")?;
             for w in alignment.launch.iter().flat_map(|l| &l.warnings) {
@@ -1791,8 +1858,18 @@ fn process_once(
                 let src = SpilledInputs {
                     inputs: inputs.reverse(t_start, end_ns + 1)?,
                 };
-                let (m, _, done) = run_pass::<_, _, MERGED>(
-                    src, stage, "backward", &out_dir, "merged", true, span, opts, &timing,
+                let (m, _, done) = run_pass::<_, ForwardReadWork, _, _, MERGED>(
+                    src,
+                    None,
+                    stage,
+                    Some(MergeStage),
+                    "backward",
+                    &out_dir,
+                    "merged",
+                    true,
+                    span,
+                    opts,
+                    &timing,
                 )?;
                 (Some(m), done)
             };
@@ -1973,17 +2050,21 @@ impl CopyThread {
     }
 }
 
-/// Lowers the calling thread's scheduling priority (nice 10): the copy is
-/// off the critical path, so on a busy machine it takes the cycles the
-/// readers and filters leave, and finishes before pass 3 needs the writer.
-/// Best effort: a failure changes only the speed.
+/// Puts the calling thread in the idle scheduling class (SCHED_IDLE): the
+/// copy is off the critical path, so it runs only on a core the readers and
+/// filters leave idle. At nice 10 it still took a third of the CPU while the
+/// forward pass kept both cores busy (the forward filter had 56 % of a core;
+/// `perf` on the 114 km run, BENCHMARKS.md). Best effort: a failure changes
+/// only the speed.
 fn lower_own_priority() {
     #[cfg(target_os = "linux")]
-    // SAFETY: gettid and setpriority take and return plain integers; on
-    // Linux PRIO_PROCESS with a thread id applies to that thread alone.
+    // SAFETY: gettid and sched_setscheduler take plain integers and a
+    // pointer to a live sched_param; on Linux a thread id applies to that
+    // thread alone.
     unsafe {
         let tid = libc::gettid();
-        let _ = libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 10);
+        let param = libc::sched_param { sched_priority: 0 };
+        let _ = libc::sched_setscheduler(tid, libc::SCHED_IDLE, &param);
     }
 }
 
@@ -2095,12 +2176,15 @@ struct InputIndex {
 }
 
 /// One pass: `src`'s inputs (the input file forward, or the forward read's
-/// spill in reverse) through `stage`, its records spilled; returns the spill
-/// and the pass's results.
+/// spill in reverse) through `tee` (if any: the forward read's side work),
+/// `stage` and `post` (if any: the merge), its records spilled; returns the
+/// spill and the pass's results.
 #[allow(clippy::too_many_arguments)]
-fn run_pass<Src, S, const W: usize>(
+fn run_pass<Src, T, S, M, const W: usize>(
     src: Src,
+    tee: Option<T>,
     stage: S,
+    post: Option<M>,
     label: &str,
     out_dir: &Path,
     tag: &str,
@@ -2111,11 +2195,19 @@ fn run_pass<Src, S, const W: usize>(
 ) -> Result<(Spill<W>, Option<AlignmentReport>, Option<Box<Runner>>)>
 where
     Src: Source<Out = Vec<Input>>,
+    T: Stage<In = Vec<Input>, Out = Vec<Input>>,
     S: Stage<In = Vec<Input>, Out = Vec<PassOut>>,
+    M: Stage<In = Vec<PassOut>, Out = Vec<PassOut>>,
 {
     let mut g = Graph::new(opts.channel_capacity.max(1));
-    let port = g.source("read", src);
-    let port = g.stage(label, port, stage);
+    let mut port = g.source("read", src);
+    if let Some(t) = tee {
+        port = g.stage("inputs", port, t);
+    }
+    let mut port = g.stage(label, port, stage);
+    if let Some(m) = post {
+        port = g.stage("merge", port, m);
+    }
     let (t0_ns, t1_ns) = if reverse {
         (t_last, t_first)
     } else {
