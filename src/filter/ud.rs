@@ -151,12 +151,40 @@ impl<const N: usize> UdCovariance<N> {
         p
     }
 
-    /// H P Hᵀ for M rows H, as (H U) D (H U)ᵀ without forming P (O(M N²)).
+    /// f = Uᵀ hᵀ: f_j = h_j + Σ_{i<j} u_ij h_i (U is unit upper
+    /// triangular), summed over the non-zero h_i only: a measurement row
+    /// touches a few states (the odometer's: velocity, attitude, scale and
+    /// misalignment), so this is a fraction of the dense product's N² terms.
+    fn ut_h(&self, h: &RowSVector<f64, N>) -> SVector<f64, N> {
+        let mut nz = [0usize; N];
+        let mut m = 0;
+        for i in 0..N {
+            if h[i] != 0.0 {
+                nz[m] = i;
+                m += 1;
+            }
+        }
+        let u = self.u.as_slice();
+        SVector::from_fn(|j, _| {
+            let col = &u[j * N..j * N + j];
+            let mut s = h[j];
+            for &i in nz[..m].iter().take_while(|&&i| i < j) {
+                s += col[i] * h[i];
+            }
+            s
+        })
+    }
+
+    /// H P Hᵀ for M rows H, as (H U) D (H U)ᵀ without forming P (O(M N²)),
+    /// each row of H U as (Uᵀ hᵀ)ᵀ.
     pub fn projected_covariance<const M: usize>(
         &self,
         h: &SMatrix<f64, M, N>,
     ) -> SMatrix<f64, M, M> {
-        let a = h * self.u;
+        let mut a = SMatrix::<f64, M, N>::zeros();
+        for r in 0..M {
+            a.set_row(r, &self.ut_h(&h.row(r).into_owned()).transpose());
+        }
         let ad = SMatrix::<f64, M, N>::from_fn(|r, c| a[(r, c)] * self.d[c]);
         ad * a.transpose()
     }
@@ -174,7 +202,7 @@ impl<const N: usize> UdCovariance<N> {
     /// Innovation variance s = h P hᵀ + r = Σ d_j f_j² + r with f = Uᵀ hᵀ,
     /// without updating (for chi-square gating of y²/s).
     pub fn innovation_variance(&self, h: &RowSVector<f64, N>, r: f64) -> f64 {
-        let f = self.u.tr_mul(&h.transpose());
+        let f = self.ut_h(h);
         r + f.dot(&f.component_mul(&self.d))
     }
 
@@ -327,7 +355,7 @@ impl<const N: usize> UdCovariance<N> {
             return Err(UdError::BadMeasurementVariance(r));
         }
         // f = Uᵀ hᵀ, v = D f (Bierman 1977 §V.3)
-        let f = self.u.tr_mul(&h.transpose());
+        let f = self.ut_h(h);
         let v = f.component_mul(&self.d);
         let s = r + f.dot(&v);
         if !(s.is_finite() && s > 0.0) {

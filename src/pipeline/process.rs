@@ -311,7 +311,11 @@ impl Stage for ForwardReadWork {
 
 type ForwardReadSlot = Arc<Mutex<ForwardRead>>;
 
-const BATCH: usize = 1024;
+/// Inputs per batch (about 20 s of run at 200 Hz): every batch wakes the
+/// next stage's thread, which costs on a virtual machine; 4096 instead of
+/// 1024 ran the 114 km run 6 % faster (alternated, BENCHMARKS.md) for 12 MB
+/// more peak memory, the same at 10 km and at 114 km.
+const BATCH: usize = 4096;
 /// Default capacity (batches) of the stage graph's channels.
 const CHANNEL_CAPACITY: usize = 16;
 
