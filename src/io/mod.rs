@@ -38,7 +38,9 @@ pub use reader::{
     read_metadata, read_summary,
 };
 pub use scan::{Damage, RecoverReport, RecoveringReader, Scan, copy_recovering, recover, scan};
-pub use writer::{ChannelId, Compression, McapWriter, WriterOptions, ensure_distinct};
+pub use writer::{
+    ChannelId, Compression, McapWriter, WriterOptions, drop_cached_pages, ensure_distinct,
+};
 
 /// An MCAP schema record.
 #[derive(Clone, Debug, PartialEq, Eq)]

@@ -134,6 +134,22 @@ pub struct McapWriter {
     finished: bool,
 }
 
+/// Drops the page cache of the file at `path`, if there is one, without
+/// changing it (Linux `posix_fadvise` POSIX_FADV_DONTNEED on its clean
+/// pages): an earlier output about to be replaced (`--force`) then costs the
+/// rename that replaces it nothing for its cached pages (0.24 s for the
+/// 1 GB output of the 114 km run). Best effort, a hint.
+pub fn drop_cached_pages(path: &Path) {
+    #[cfg(target_os = "linux")]
+    if let Ok(f) = File::open(path) {
+        use std::os::fd::AsRawFd;
+        // SAFETY: a plain system call on the open file's descriptor.
+        unsafe {
+            libc::posix_fadvise(f.as_raw_fd(), 0, 0, libc::POSIX_FADV_DONTNEED);
+        }
+    }
+}
+
 impl McapWriter {
     pub fn create(path: &Path) -> anyhow::Result<Self> {
         Self::create_with(path, WriterOptions::default())
@@ -520,6 +536,31 @@ impl McapWriter {
         self.inner()?
             .attachment(log_time_ns, create_time_ns, name, media_type, data)
             .map_err(|e| anyhow!("{path}: cannot write attachment {name:?}: {e:#}"))
+    }
+
+    /// Starts the write-back to disk of everything written so far, without
+    /// waiting for it (Linux `sync_file_range` with SYNC_FILE_RANGE_WRITE),
+    /// so that [`Self::finish`]'s fsync has only the rest to wait for: after
+    /// `process`'s copy of the input, 0.3 s less at the end of the 114 km
+    /// run. Best effort, a hint: durability is still `finish`'s fsync.
+    pub fn start_writeback(&mut self) {
+        #[cfg(target_os = "linux")]
+        if let Some(inner) = &mut self.inner {
+            use std::io::Write;
+            use std::os::fd::AsRawFd;
+            let out = inner.out_mut();
+            if out.flush().is_ok() {
+                // SAFETY: a plain system call on the open file's descriptor.
+                unsafe {
+                    libc::sync_file_range(
+                        out.get_ref().as_raw_fd(),
+                        0,
+                        0,
+                        libc::SYNC_FILE_RANGE_WRITE,
+                    );
+                }
+            }
+        }
     }
 
     /// Writes the summary, flushes, fsyncs and renames the temporary file to

@@ -2022,6 +2022,9 @@ impl CopyThread {
             .spawn(move || -> Result<Copied> {
                 lower_own_priority();
                 let t0 = Instant::now();
+                // An earlier output (`--force`) is replaced at the end: its
+                // cached pages are dropped now, off the critical path.
+                crate::io::drop_cached_pages(&dst);
                 let mut w = McapWriter::create_with(
                     &dst,
                     WriterOptions {
@@ -2030,6 +2033,9 @@ impl CopyThread {
                     },
                 )?;
                 let (_, scan) = crate::io::copy_recovering(&src, &mut w, &flag)?;
+                // The copy is most of the output: its write-back starts now,
+                // beside the backward pass, not in the final fsync.
+                w.start_writeback();
                 Ok((w, t0.elapsed().as_secs_f64(), scan))
             })
             .context("cannot start the copy thread")?;
