@@ -1127,12 +1127,17 @@ impl Runner {
     }
 }
 
-/// What the filter stages emit.
+/// What the filter stages emit. The records are inline, not boxed: a box
+/// per record, allocated on one thread and freed on the next, made the
+/// allocator's arena locks contend (futex wake-ups were 1.3 % of the
+/// backward filter's thread); a batch's vector is the one allocation that
+/// crosses threads.
+#[allow(clippy::large_enum_variant)]
 enum PassOut {
-    Fwd(Box<[f64; FWD]>),
+    Fwd([f64; FWD]),
     /// A forward record and the backward point at its time, for [`MergeStage`].
-    ToMerge(Box<ToMerge>),
-    Merged(Box<[f64; MERGED]>),
+    ToMerge(ToMerge),
+    Merged([f64; MERGED]),
     Aligned(AlignmentReport),
     Done {
         runner: Box<Runner>,
@@ -1172,7 +1177,7 @@ impl ForwardStage {
         }
         self.next_ns = (t / self.period_ns + 1) * self.period_ns;
         let (pt, p) = r.point();
-        let mut rec = Box::new([0.0; FWD]);
+        let mut rec = [0.0; FWD];
         rec[0] = f64::from_bits(t);
         pt.write(&mut rec[1..1 + POINT]);
         cov_write(&p, &mut rec[1 + POINT..]);
@@ -1288,7 +1293,7 @@ struct BackwardStage {
     /// Taken by `finish`.
     runner: Option<Box<Runner>>,
     forward: SpillReader<FWD>,
-    next_fwd: Option<Box<[f64; FWD]>>,
+    next_fwd: Option<[f64; FWD]>,
 }
 
 impl BackwardStage {
@@ -1308,9 +1313,9 @@ impl BackwardStage {
             }
             if tf == t {
                 let (bpt, pb) = runner.point();
-                outs.push(PassOut::ToMerge(Box::new(ToMerge { fwd: rec, bpt, pb })));
+                outs.push(PassOut::ToMerge(ToMerge { fwd: rec, bpt, pb }));
             }
-            self.next_fwd = self.forward.next_record()?.map(Box::new);
+            self.next_fwd = self.forward.next_record()?;
         }
         Ok(())
     }
@@ -1318,7 +1323,7 @@ impl BackwardStage {
 
 /// A forward record and the backward point (and its covariance) at its time.
 struct ToMerge {
-    fwd: Box<[f64; FWD]>,
+    fwd: [f64; FWD],
     bpt: NavPoint,
     pb: Cov9,
 }
@@ -1326,12 +1331,12 @@ struct ToMerge {
 impl ToMerge {
     /// The merged record: time, smoothed, forward and backward points (the
     /// backward one with the forward chainage).
-    fn merged(&self) -> Box<[f64; MERGED]> {
+    fn merged(&self) -> [f64; MERGED] {
         let rec = &self.fwd;
         let tf = rec[0].to_bits();
         let f = NavPoint::read(tf, &rec[1..1 + POINT]);
         let pf = cov_read(&rec[1 + POINT..]);
-        let mut m = Box::new([0.0; MERGED]);
+        let mut m = [0.0; MERGED];
         m[0] = rec[0];
         let smoothed = match merge(&f.state, &pf, &self.bpt.state, &self.pb) {
             Some((s, ps)) => point_from(s, &ps, f.distance_m),
@@ -1847,7 +1852,7 @@ fn process_once(
                     .map(|o| ((o.id.clone(), o.t_ns), (o.prior_pos, o.prior_cov_m2)))
                     .collect();
                 let mut forward = fwd_spill.reader(true)?;
-                let next_fwd = forward.next_record()?.map(Box::new);
+                let next_fwd = forward.next_record()?;
                 let stage = BackwardStage {
                     runner: Some(runner),
                     forward,
