@@ -248,6 +248,11 @@ pub struct Ekf {
     /// The last odometer window was a zero-velocity one (see
     /// [`ZUPT_INS_MIN_DISAGREEMENT_M_S`]).
     after_zupt: bool,
+    /// The last step's end attitude, velocity and body-frame velocity: the
+    /// next step's start unless a correction changed the state since.
+    last_v_b: (UnitQuaternion<f64>, Vector3<f64>, Vector3<f64>),
+    /// The Gauss–Markov decay factors of the last sample interval: (Δt, gyro, accelerometer).
+    gm_decay: (f64, f64, f64),
 }
 
 fn put_row<const M: usize, const S: usize>(h: &SMatrix<f64, M, S>, i: usize) -> RowSVector<f64, S> {
@@ -432,6 +437,8 @@ impl Ekf {
             relevel_pending_window: false,
             odo_speed_m_s: 0.0,
             after_zupt: false,
+            last_v_b: (state.att, state.vel_enu_m_s, state.att.inverse() * state.vel_enu_m_s),
+            gm_decay: (f64::NAN, 1.0, 1.0),
         })
     }
 
@@ -474,13 +481,19 @@ impl Ekf {
     ) -> anyhow::Result<()> {
         let c = self.compensate(cur);
         let p = prev.map(|p| self.compensate(p));
-        let v0_b = self.state.att.inverse() * self.state.vel_enu_m_s;
+        let (att_l, vel_l, v_b_l) = self.last_v_b;
+        let v0_b = if att_l == self.state.att && vel_l == self.state.vel_enu_m_s {
+            v_b_l
+        } else {
+            self.state.att.inverse() * self.state.vel_enu_m_s
+        };
         let att0 = self.state.att;
         self.state = match self.direction {
             Direction::Forward => self.earth.forward(&self.state, p.as_ref(), &c),
             Direction::Backward => self.earth.backward(&self.state, p.as_ref(), &c),
         };
         let v1_b = self.state.att.inverse() * self.state.vel_enu_m_s;
+        self.last_v_b = (self.state.att, self.state.vel_enu_m_s, v1_b);
         if self.position_mode() {
             let a = self.odo_axis_b();
             self.odo_axis_n += 0.5 * (att0 * a + self.state.att * a) * c.dt_s;
@@ -490,8 +503,16 @@ impl Ekf {
         self.cov_dt_s += c.dt_s;
         self.cov_dv_b += c.dv_m_s;
         // Expected value of a Gauss–Markov bias decays with its correlation time.
-        self.gyro_gm_rad_s *= (-c.dt_s / self.cfg.class.gyro_gm_tau_s).exp();
-        self.accel_gm_m_s2 *= (-c.dt_s / self.cfg.class.accel_gm_tau_s).exp();
+        // (the factors computed once per sample interval: it hardly changes)
+        if self.gm_decay.0 != c.dt_s {
+            self.gm_decay = (
+                c.dt_s,
+                (-c.dt_s / self.cfg.class.gyro_gm_tau_s).exp(),
+                (-c.dt_s / self.cfg.class.accel_gm_tau_s).exp(),
+            );
+        }
+        self.gyro_gm_rad_s *= self.gm_decay.1;
+        self.accel_gm_m_s2 *= self.gm_decay.2;
         self.prev = Some(*cur);
         if let Some((gap_s, _)) = self.gap.take()
             && gap_s >= RELEVEL_MIN_GAP_S
