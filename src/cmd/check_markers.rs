@@ -71,6 +71,8 @@ pub struct Stream {
     aligned_at_ns: u64,
     prev_imu: Option<ImuIncrement>,
     omega_ie_n: Vector3<f64>,
+    /// The Earth's rotation over the last sample interval: (Δt, matrix).
+    earth_step: (f64, Matrix3<f64>),
     // Odometer window and the integrated path.
     win_start: Option<(u64, Vec<i64>, Vector3<f64>)>,
     path_m: f64,
@@ -100,6 +102,7 @@ impl Stream {
             aligned_at_ns: 0,
             prev_imu: None,
             omega_ie_n: earth_rate_enu_rad_s(launch_start.lat_rad),
+            earth_step: (f64::NAN, Matrix3::identity()),
             win_start: None,
             path_m: 0.0,
             disp_m: Vector3::zeros(),
@@ -161,9 +164,15 @@ impl Stream {
             }
             Some(c) => {
                 let (phi, _) = compensate(self.prev_imu.as_ref(), &s);
-                let earth = Rotation3::new(-self.omega_ie_n * s.dt_s);
+                // The same for every sample of an unchanged interval.
+                if self.earth_step.0 != s.dt_s {
+                    self.earth_step = (
+                        s.dt_s,
+                        *Rotation3::new(-self.omega_ie_n * s.dt_s).matrix(),
+                    );
+                }
                 let body = Rotation3::new(phi);
-                *c = earth.matrix() * *c * body.matrix();
+                *c = self.earth_step.1 * *c * body.matrix();
             }
         }
         self.prev_imu = Some(s);
