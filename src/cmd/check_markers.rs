@@ -166,10 +166,7 @@ impl Stream {
                 let (phi, _) = compensate(self.prev_imu.as_ref(), &s);
                 // The same for every sample of an unchanged interval.
                 if self.earth_step.0 != s.dt_s {
-                    self.earth_step = (
-                        s.dt_s,
-                        *Rotation3::new(-self.omega_ie_n * s.dt_s).matrix(),
-                    );
+                    self.earth_step = (s.dt_s, *Rotation3::new(-self.omega_ie_n * s.dt_s).matrix());
                 }
                 let body = Rotation3::new(phi);
                 *c = self.earth_step.1 * *c * body.matrix();

@@ -437,7 +437,11 @@ impl Ekf {
             relevel_pending_window: false,
             odo_speed_m_s: 0.0,
             after_zupt: false,
-            last_v_b: (state.att, state.vel_enu_m_s, state.att.inverse() * state.vel_enu_m_s),
+            last_v_b: (
+                state.att,
+                state.vel_enu_m_s,
+                state.att.inverse() * state.vel_enu_m_s,
+            ),
             gm_decay: (f64::NAN, 1.0, 1.0),
         })
     }
