@@ -86,16 +86,17 @@ fn schema_info(id: u16, name: String, encoding: String, data: &[u8]) -> SchemaIn
 #[derive(Default)]
 struct Progress {
     messages: u64,
-    last: Option<(String, u64)>,
+    /// The channel and log time of the last message.
+    last: Option<(Arc<ChannelInfo>, u64)>,
 }
 
 impl Progress {
     fn describe(&self) -> String {
         match &self.last {
             None => "no message was read before it".to_string(),
-            Some((topic, t)) => format!(
-                "{} messages were read before it, the last on topic {topic} at t={t} ns",
-                self.messages
+            Some((channel, t)) => format!(
+                "{} messages were read before it, the last on topic {} at t={t} ns",
+                self.messages, channel.topic
             ),
         }
     }
@@ -156,13 +157,13 @@ impl StreamState {
         })?;
         self.progress.messages += 1;
         match &mut self.progress.last {
-            Some((topic, t)) => {
-                if *topic != channel.topic {
-                    topic.clone_from(&channel.topic);
+            Some((last, t)) => {
+                if !Arc::ptr_eq(last, channel) {
+                    last.clone_from(channel);
                 }
                 *t = log_time_ns;
             }
-            None => self.progress.last = Some((channel.topic.clone(), log_time_ns)),
+            None => self.progress.last = Some((Arc::clone(channel), log_time_ns)),
         }
         Ok(channel)
     }

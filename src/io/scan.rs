@@ -629,7 +629,13 @@ impl RecoveringReader {
                         if let Err(e) = self.state.message_channel(channel_id, log_time_ns) {
                             break Some(format!("a record in it is malformed: {e:#}"));
                         }
-                        walk.channels.insert(channel_id, 0);
+                        if walk
+                            .entries
+                            .last()
+                            .is_none_or(|e| e.channel_id != channel_id)
+                        {
+                            walk.channels.insert(channel_id, 0);
+                        }
                         walk.entries.push(ChunkEntry {
                             channel_id,
                             log_time_ns,
