@@ -137,22 +137,12 @@ impl<const N: usize> UdCovariance<N> {
     /// in O(K² N) without forming P: P_ik = Σ_{j ≥ k} u_ij d_j u_kj, i ≤ k < K.
     pub fn leading_covariance<const K: usize>(&self) -> SMatrix<f64, K, K> {
         const { assert!(K <= N, "the block is larger than the state") };
-        // Rows 0..K of U, and of U D, contiguous: the same products
-        // (u_ij d_j) u_kj summed in the same order.
-        let mut rows = [[0.0; N]; K];
-        let mut rows_d = [[0.0; N]; K];
-        for i in 0..K {
-            for j in i..N {
-                rows[i][j] = self.u[(i, j)];
-                rows_d[i][j] = self.u[(i, j)] * self.d[j];
-            }
-        }
         let mut p = SMatrix::<f64, K, K>::zeros();
         for k in 0..K {
             for i in 0..=k {
                 let mut s = 0.0;
-                for (a, b) in rows_d[i][k..].iter().zip(&rows[k][k..]) {
-                    s += a * b;
+                for j in k..N {
+                    s += self.u[(i, j)] * self.d[j] * self.u[(k, j)];
                 }
                 p[(i, k)] = s;
                 p[(k, i)] = s;
