@@ -1,6 +1,7 @@
-//! Throughput of the strapdown mechanization: `Strapdown::forward` and
-//! `step_backward` over a pre-generated buffer of realistic increments
-//! (a tool moving at about 3 m/s with small rotations, 200 Hz).
+//! Throughput of the strapdown mechanization: `Strapdown::forward`,
+//! `step_backward` and `EarthCache::backward` over a pre-generated buffer of
+//! realistic increments (a tool moving at about 3 m/s with small rotations,
+//! 200 Hz).
 //!
 //! Run with `cargo bench --bench mechanization`; criterion reports the
 //! throughput in samples (elements) per second.
@@ -11,7 +12,7 @@ use std::time::Duration;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::Vector3;
 use pignav::earth::{earth_rate_enu_rad_s, gravity_enu_m_s2};
-use pignav::ins::{ImuIncrement, NavState, Strapdown, step_backward};
+use pignav::ins::{EarthCache, ImuIncrement, NavState, Strapdown, step_backward};
 
 mod common;
 
@@ -86,6 +87,19 @@ fn mechanization(c: &mut Criterion) {
             let buf = black_box(&buf);
             for k in (0..buf.len()).rev() {
                 s = step_backward(&s, k.checked_sub(1).map(|j| &buf[j]), &buf[k]);
+            }
+            black_box(s)
+        })
+    });
+    // The Kalman filter's backward mechanization: the Earth terms kept
+    // between steps (`EarthCache`), as `Strapdown` keeps them forward.
+    g.bench_function("earthcache_backward_100k", |b| {
+        b.iter(|| {
+            let mut cache = EarthCache::default();
+            let mut s = black_box(end);
+            let buf = black_box(&buf);
+            for k in (0..buf.len()).rev() {
+                s = cache.backward(&s, k.checked_sub(1).map(|j| &buf[j]), &buf[k]);
             }
             black_box(s)
         })
