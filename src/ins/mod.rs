@@ -543,41 +543,10 @@ impl EarthCache {
         prev: Option<&ImuIncrement>,
         cur: &ImuIncrement,
     ) -> NavState {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU has AVX, checked just above.
-            return unsafe { self.forward_avx(s, prev, cur) };
-        }
-        self.forward_impl(s, prev, cur)
+        self.step::<false>(s, prev, cur)
     }
 
-    /// `forward_impl` compiled with the AVX (VEX) encodings: three-operand
-    /// instructions, so none of the register copies of the two-operand SSE2
-    /// forms. The same IEEE operations in the same order, so the same
-    /// results to the bit (no fused multiply–add: Rust does not contract).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    fn forward_avx(
-        &mut self,
-        s: &NavState,
-        prev: Option<&ImuIncrement>,
-        cur: &ImuIncrement,
-    ) -> NavState {
-        self.forward_impl(s, prev, cur)
-    }
-
-    #[inline(always)]
-    fn forward_impl(
-        &mut self,
-        s: &NavState,
-        prev: Option<&ImuIncrement>,
-        cur: &ImuIncrement,
-    ) -> NavState {
-        let lin = self.anchor(s);
-        forward_with(s, prev, cur, &lin)
-    }
-
-    /// `step_backward` on the cached terms (AVX-encoded as `forward`).
+    /// `step_backward` on the cached terms.
     #[inline]
     pub fn backward(
         &mut self,
@@ -585,34 +554,52 @@ impl EarthCache {
         prev: Option<&ImuIncrement>,
         cur: &ImuIncrement,
     ) -> NavState {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU has AVX, checked just above.
-            return unsafe { self.backward_avx(s, prev, cur) };
-        }
-        self.backward_impl(s, prev, cur)
+        self.step::<true>(s, prev, cur)
     }
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    fn backward_avx(
+    #[inline]
+    fn step<const BACKWARD: bool>(
         &mut self,
         s: &NavState,
         prev: Option<&ImuIncrement>,
         cur: &ImuIncrement,
     ) -> NavState {
-        self.backward_impl(s, prev, cur)
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX, checked just above.
+            return unsafe { self.step_avx::<BACKWARD>(s, prev, cur) };
+        }
+        self.step_impl::<BACKWARD>(s, prev, cur)
+    }
+
+    /// `step_impl` compiled with the AVX (VEX) encodings: three-operand
+    /// instructions, so none of the register copies of the two-operand SSE2
+    /// forms. The same IEEE operations in the same order, so the same
+    /// results to the bit (no fused multiply–add: Rust does not contract).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn step_avx<const BACKWARD: bool>(
+        &mut self,
+        s: &NavState,
+        prev: Option<&ImuIncrement>,
+        cur: &ImuIncrement,
+    ) -> NavState {
+        self.step_impl::<BACKWARD>(s, prev, cur)
     }
 
     #[inline(always)]
-    fn backward_impl(
+    fn step_impl<const BACKWARD: bool>(
         &mut self,
         s: &NavState,
         prev: Option<&ImuIncrement>,
         cur: &ImuIncrement,
     ) -> NavState {
         let lin = self.anchor(s);
-        backward_with(s, prev, cur, &lin)
+        if BACKWARD {
+            backward_with(s, prev, cur, &lin)
+        } else {
+            forward_with(s, prev, cur, &lin)
+        }
     }
 }
 
@@ -819,12 +806,10 @@ mod tests {
         }
     }
 
-    #[test]
-    fn strapdown_equals_step_forward_to_rounding() {
-        // `Strapdown::forward` takes its Earth terms from those of the
-        // previous step; `step_forward` evaluates them at the start.
-        let start = NavState {
-            t_ns: 0,
+    /// A tool moving north-east at 3 m/s, slightly pitched and rolled.
+    fn moving_state(t_ns: u64) -> NavState {
+        NavState {
+            t_ns,
             pos: Geodetic::from_deg(52.0, 48.0, 100.0),
             vel_enu_m_s: Vector3::new(1.0, 2.8, 0.3),
             att: quat_from_euler(&Euler {
@@ -832,8 +817,13 @@ mod tests {
                 pitch_rad: 0.1,
                 roll_rad: -0.02,
             }),
-        };
-        let samples: Vec<ImuIncrement> = (1..=20_000u64)
+        }
+    }
+
+    /// 100 s of 200 Hz increments of a gentle turn with a varying rate and
+    /// specific force.
+    fn gentle_turn_samples() -> Vec<ImuIncrement> {
+        (1..=20_000u64)
             .map(|k| {
                 let t = k as f64 * 0.005;
                 ImuIncrement {
@@ -843,7 +833,15 @@ mod tests {
                     dv_m_s: Vector3::new(0.05 * (0.2 * t).sin(), 0.03, 9.81) * 0.005,
                 }
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn strapdown_equals_step_forward_to_rounding() {
+        // `Strapdown::forward` takes its Earth terms from those of the
+        // previous step; `step_forward` evaluates them at the start.
+        let start = moving_state(0);
+        let samples = gentle_turn_samples();
         let mut sd = Strapdown::new(start);
         let mut s = start;
         let mut max_dp = 0.0f64;
@@ -862,13 +860,13 @@ mod tests {
         let (mut a, mut b) = (start, start);
         for k in 0..2000usize {
             let p = k.checked_sub(1).map(|j| &samples[j]);
-            a = plain.forward_impl(&a, p, &samples[k]);
+            a = plain.step_impl::<false>(&a, p, &samples[k]);
             b = fast.forward(&b, p, &samples[k]);
         }
         assert_eq!(a, b);
         for k in (0..2000usize).rev() {
             let p = k.checked_sub(1).map(|j| &samples[j]);
-            a = plain.backward_impl(&a, p, &samples[k]);
+            a = plain.step_impl::<true>(&a, p, &samples[k]);
             b = fast.backward(&b, p, &samples[k]);
         }
         assert_eq!(a, b);
@@ -886,27 +884,8 @@ mod tests {
         // from the end of a northward run (the anchor renewed every ~20
         // steps): the same bounds, the first-order Earth terms being exact
         // to ~1e-16 relative.
-        let end = NavState {
-            t_ns: 100_000_000_000,
-            pos: Geodetic::from_deg(52.0, 48.0, 100.0),
-            vel_enu_m_s: Vector3::new(1.0, 2.8, 0.3),
-            att: quat_from_euler(&Euler {
-                heading_rad: 0.35,
-                pitch_rad: 0.1,
-                roll_rad: -0.02,
-            }),
-        };
-        let samples: Vec<ImuIncrement> = (1..=20_000u64)
-            .map(|k| {
-                let t = k as f64 * 0.005;
-                ImuIncrement {
-                    t_ns: k * 5_000_000,
-                    dt_s: 0.005,
-                    dtheta_rad: Vector3::new(0.01 * (0.9 * t).sin(), 0.02, 0.05) * 0.005,
-                    dv_m_s: Vector3::new(0.05 * (0.2 * t).sin(), 0.03, 9.81) * 0.005,
-                }
-            })
-            .collect();
+        let end = moving_state(100_000_000_000);
+        let samples = gentle_turn_samples();
         let mut cache = EarthCache::default();
         let (mut a, mut s) = (end, end);
         let mut max_dp = 0.0f64;
