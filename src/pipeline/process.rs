@@ -2025,11 +2025,12 @@ impl CopyThread {
         let handle = std::thread::Builder::new()
             .name("pignav-copy".into())
             .spawn(move || -> Result<Copied> {
-                lower_own_priority();
                 let t0 = Instant::now();
                 // An earlier output (`--force`) is replaced at the end: its
                 // cached pages are dropped now, off the critical path.
                 crate::io::drop_cached_pages(&dst);
+                // The writer first: its compression thread, which pass 3
+                // uses, keeps the normal scheduling class.
                 let mut w = McapWriter::create_with(
                     &dst,
                     WriterOptions {
@@ -2037,6 +2038,7 @@ impl CopyThread {
                         ..WriterOptions::default()
                     },
                 )?;
+                lower_own_priority();
                 let (_, scan) = crate::io::copy_recovering(&src, &mut w, &flag)?;
                 // The copy is most of the output: its write-back starts now,
                 // beside the backward pass, not in the final fsync.
