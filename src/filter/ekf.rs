@@ -1,8 +1,9 @@
 //! The closed-loop error-state Kalman filter around the strapdown mechanization
 //! (mission brief: "both the forward and the backward filters feed their
 //! estimates back into the inertial dead reckoning"). One type serves both
-//! directions of time: backward, the mechanization runs `step_backward` (on an `EarthCache`) and
-//! the error dynamics use Φ(−Δt).
+//! directions of time: backward, the mechanization runs `step_backward` (on
+//! an `EarthCache`, as forward `step_forward`) and the error dynamics use
+//! Φ(−Δt).
 //!
 //! Sensor errors are compensated before the mechanization with the current
 //! estimates; after every measurement update the estimated errors are fed back

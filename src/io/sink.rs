@@ -337,12 +337,12 @@ impl<W: Write> Sink<W> {
         Ok(())
     }
 
-    /// Puts a Schema record into the open chunk.
     /// The output itself (for a flush before a write-back hint).
     pub fn out_mut(&mut self) -> &mut W {
         &mut self.out
     }
 
+    /// Puts a Schema record into the open chunk.
     pub fn schema(&mut self, s: &SchemaInfo) {
         schema_record(&mut self.chunk, s);
     }

@@ -136,9 +136,9 @@ pub struct McapWriter {
 
 /// Drops the page cache of the file at `path`, if there is one, without
 /// changing it (Linux `posix_fadvise` POSIX_FADV_DONTNEED on its clean
-/// pages): an earlier output about to be replaced (`--force`) then costs the
-/// rename that replaces it nothing for its cached pages (0.24 s for the
-/// 1 GB output of the 114 km run). Best effort, a hint.
+/// pages): the rename that later replaces an earlier output (`--force`)
+/// then has fewer cached pages to free (0.24 -> 0.11 s for the 1 GB output
+/// of the 114 km run). Best effort, a hint.
 pub fn drop_cached_pages(path: &Path) {
     #[cfg(target_os = "linux")]
     if let Ok(f) = File::open(path) {
