@@ -3,7 +3,8 @@
 # times (default the 114 km run of tools/bench_stream.sh, simulated if absent),
 # report wall time, CPU time and peak resident memory (/usr/bin/time -v), the
 # physical floor (three runs of the hidden `process --decode-only`: one read and
-# decode of the navigation topics, plus the index scan), where the time went
+# decode of the navigation topics, plus the index scan; each just before one of
+# the process runs, so each pair also gives a ratio), where the time went
 # (`--stats` of the last run), and the accuracy of the result against the
 # simulator's truth.
 #   tools/bench_process.sh [WORKDIR] [LENGTH_KM] [BENCHMARKS.md]
@@ -24,10 +25,10 @@ if [ ! -f "$work/run.mcap" ]; then
     --seed 1 -q --force -o "$work"
 fi
 ls -l "$work/run.mcap"
+# Each process run right after a decode-only run: the machine's speed wanders
+# over minutes (15-30 % here), so each pair gives its own ratio too.
 for i in 1 2 3; do
   ./target/release/pignav process "$work/run.mcap" --markers "$work/markers.csv" --decode-only
-done
-for i in 1 2 3; do
   /usr/bin/time -v ./target/release/pignav process "$work/run.mcap" --markers "$work/markers.csv" \
     -o "$work/out.mcap" --force -q --stats 2> "$work.process.time"
   echo "run $i: $(grep -E 'Elapsed' "$work.process.time" | sed 's/.*: //') wall," \
@@ -66,7 +67,8 @@ body = "\n".join([
     f"peak RSS {' / '.join(f'{x:.1f}' for x in rss)} MB, median **{statistics.median(rss):.1f} MB**",
     f"- decode-only (one read and decode of the navigation topics): median {d:.2f} s "
     f"(index scan {statistics.median(scan):.2f} s); process / decode-only = **{w / d:.1f}** "
-    f"(target at most 4)",
+    f"(target at most 4); each run against the decode-only run just before it: "
+    f"{' / '.join(f'{x / y:.2f}' for x, y in zip(wall, dec))}",
     f"- accuracy, all points: H80 {acc.group(2)} m, H95 {acc.group(3)} m, V80 {acc.group(6)} m",
 ])
 write_section(bench, body, "<!-- bench_process:begin -->", "<!-- bench_process:end -->")
