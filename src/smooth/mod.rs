@@ -139,6 +139,7 @@ pub fn leave_one_out(
 mod tests {
     use super::*;
     use crate::earth::Geodetic;
+    use crate::earth::attitude::{Euler, quat_from_euler};
 
     #[test]
     fn the_solution_level_comes_back_from_residuals_with_the_noise_taken_out() {
@@ -173,7 +174,6 @@ mod tests {
         // Residuals smaller than the noise explains: no solution error left.
         assert_eq!(solution_p80(0.1, 0.02, 2), 0.0);
     }
-    use crate::earth::attitude::{Euler, quat_from_euler};
 
     fn state(pitch_deg: f64, east_m: f64) -> NavState {
         let o = Geodetic::from_deg(52.0, 48.0, 100.0);
