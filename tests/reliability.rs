@@ -905,8 +905,11 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
     assert!(d.abs() < 5.0, "distance off by {d} m");
     assert!(after < 5.0, "{after} m from the clean run after the gap");
     // The heading σ after the gap is honest: the error stays within 3σ at
-    // every point (1.6σ at most today; 3.9σ, and beyond 3σ on half the points,
-    // while the linearized odometer rows took a 30° σ down to 1° in 18 s).
+    // every point (1.3σ at most today; 2.4σ while F's specific force was
+    // the body sum turned by the step's end attitude and the odometer rows
+    // met a covariance up to 0.3 s old, session 13; 3.9σ, and beyond 3σ on
+    // half the points, while the linearized odometer rows took a 30° σ down
+    // to 1° in 18 s).
     assert!(
         heading_in_sigma < 3.0,
         "heading error {heading_in_sigma} σ after the gap"
@@ -921,8 +924,8 @@ fn odometer_as_position_navigates_across_an_imu_gap() {
     let (d, after, heading_in_sigma) = across_a_60_s_imu_gap(&["--odometer", "position"]);
     assert!(d.abs() < 5.0, "distance off by {d} m");
     assert!(after < 5.0, "{after} m from the clean run after the gap");
-    // 1.9σ at most today (4.3σ without the second-order terms in the
-    // odometric point's noise).
+    // 2.2σ at most today (session 13; a session before it noted 1.9σ; 4.3σ
+    // without the second-order terms in the odometric point's noise).
     assert!(
         heading_in_sigma < 3.0,
         "heading error {heading_in_sigma} σ after the gap"

@@ -9,7 +9,11 @@
 //! estimates; after every measurement update the estimated errors are fed back
 //! into the navigation state and the compensation, and the error state is
 //! zeroed (Groves §14.1.1, closed-loop). The covariance is propagated every
-//! `cov_period_s` with F linearized at the current state.
+//! `cov_period_s` with F linearized at the current state and the interval's
+//! mean specific force in the navigation frame; the odometer-velocity and
+//! zero-velocity updates between steps act on the error at the last step
+//! through Φ(t, t_k) (their rows H Φ, the estimate carried by Φ), markers
+//! and zIII step the covariance to the state time first.
 //!
 //! The odometer corrects the SINS as velocity (zIV, [`Ekf::update_odometer`],
 //! 24 error states) or, with [`FilterConfig::odometer`] = position, as
@@ -225,9 +229,12 @@ pub struct Ekf {
     /// Odometer scale error and misalignment (μ_y, μ_z), rad.
     pub odo_scale: f64,
     pub odo_mis_rad: (f64, f64),
-    /// Covariance-step accumulators: elapsed time and summed Δv (body).
+    /// Covariance-step accumulators: elapsed time and Σ C_b^n Δv (ENU, m/s).
     cov_dt_s: f64,
-    cov_dv_b: Vector3<f64>,
+    cov_dv_n: Vector3<f64>,
+    /// F at the last covariance step without its velocity-attitude block,
+    /// for the updates until the next ([`SparseF`]; 24 states only).
+    step_f: Option<SparseF>,
     /// Odometer-window accumulators: ∫ C^T v dt (body displacement) and time.
     odo_disp_b_m: Vector3<f64>,
     odo_dt_s: f64,
@@ -320,17 +327,28 @@ pub(crate) fn heading_linearization_variance(speed_m_s: f64, var_psi_rad2: f64) 
     )
 }
 
-/// One Thornton time update of S states over `dt` (see [`Ekf::covariance_step`]).
+/// One Thornton time update of S states over `dt` with the error dynamics
+/// `f` (see [`Ekf::covariance_step`]).
 fn time_step<const S: usize>(
     p: &mut UdCovariance<S>,
+    f: &SMatrix<f64, S, S>,
+    class: &SensorClass,
+    dt: f64,
+) -> Result<(), super::UdError> {
+    let phi = model::transition(f, dt);
+    let q = model::process_noise::<S>(class, dt);
+    p.time_update(&phi, &q)
+}
+
+/// The error dynamics F in the given direction of time.
+fn dynamics_in<const S: usize>(
     lin: &Linearization,
     class: &SensorClass,
     direction: Direction,
-    dt: f64,
-) -> Result<(), super::UdError> {
+) -> SMatrix<f64, S, S> {
     let f = model::dynamics::<S>(lin, class);
-    let phi = match direction {
-        Direction::Forward => model::transition(&f, dt),
+    match direction {
+        Direction::Forward => f,
         Direction::Backward => {
             // Reverse-time error dynamics −F for the navigation errors; a
             // stationary Gauss–Markov bias is time-reversible, so its
@@ -341,11 +359,97 @@ fn time_step<const S: usize>(
                     fb[(i + j, i + j)] = f[(i + j, i + j)];
                 }
             }
-            model::transition(&fb, dt)
+            fb
         }
-    };
-    let q = model::process_noise::<S>(class, dt);
-    p.time_update(&phi, &q)
+    }
+}
+
+/// Room for the non-zero entries of the 24-state F ([`model::dynamics`]: 58
+/// outside the velocity-attitude block, 6 in it).
+const SPARSE_F_CAP: usize = 72;
+
+/// A sparse 24 × 24 matrix as its non-zero entries (row, column, value):
+/// F at the last covariance step without its velocity-attitude block
+/// ([`Ekf::step_f`]), or F Δt over the part of a covariance period since
+/// the step, for Φ(t, t_k) = I + F Δt (≤ 0.3 s: the second-order terms are
+/// below 1e-8 of the first here, e.g. a 0.02 °/h drift moves δv by
+/// ½ g b Δt² ≈ 4e-9 m/s). F at t_k in place of F over [t_k, t] is also
+/// within first order, but for [f×], whose specific force turns in a bend
+/// within the period: that block is the interval's own Σ C Δv.
+#[derive(Clone, Copy, Debug)]
+struct SparseF {
+    n: usize,
+    e: [(u8, u8, f64); SPARSE_F_CAP],
+}
+
+impl SparseF {
+    /// F's entries outside the velocity-attitude block; None if they do not
+    /// fit (never, for [`model::dynamics`]'s pattern: the caller then steps
+    /// the covariance instead).
+    fn without_tilt_block(f: &model::StateMat) -> Option<Self> {
+        let mut out = Self {
+            n: 0,
+            e: [(0, 0, 0.0); SPARSE_F_CAP],
+        };
+        for j in 0..N {
+            for i in 0..N {
+                let tilt = (VEL..VEL + 3).contains(&i) && (ATT..ATT + 3).contains(&j);
+                if f[(i, j)] != 0.0 && !tilt {
+                    out.push(i, j, f[(i, j)])?;
+                }
+            }
+        }
+        Some(out)
+    }
+
+    fn push(&mut self, i: usize, j: usize, a: f64) -> Option<()> {
+        *self.e.get_mut(self.n)? = (i as u8, j as u8, a);
+        self.n += 1;
+        Some(())
+    }
+
+    /// F Δt over `dt_s`, its velocity-attitude block ±[Σ C Δv ×] from the
+    /// interval's `dv_n_m_s` (sign − backward, as [`dynamics_in`]).
+    fn over(&self, dt_s: f64, dv_n_m_s: &Vector3<f64>, direction: Direction) -> Option<Self> {
+        let mut out = *self;
+        for e in &mut out.e[..out.n] {
+            e.2 *= dt_s;
+        }
+        let sign = match direction {
+            Direction::Forward => 1.0,
+            Direction::Backward => -1.0,
+        };
+        let fx = sign * dv_n_m_s.cross_matrix();
+        for j in 0..3 {
+            for i in 0..3 {
+                if fx[(i, j)] != 0.0 {
+                    out.push(VEL + i, ATT + j, fx[(i, j)])?;
+                }
+            }
+        }
+        Some(out)
+    }
+
+    /// H Φ = H (I + F Δt) for measurement rows H at t.
+    fn rows<const M: usize>(&self, h: &SMatrix<f64, M, N>) -> SMatrix<f64, M, N> {
+        let mut out = *h;
+        for &(i, j, a) in &self.e[..self.n] {
+            let (i, j) = (i as usize, j as usize);
+            for m in 0..M {
+                out[(m, j)] += h[(m, i)] * a;
+            }
+        }
+        out
+    }
+
+    /// Φ δx: an error estimated at t_k, carried to t.
+    fn carry(&self, dx: &StateVec) -> StateVec {
+        let mut out = *dx;
+        for &(i, j, a) in &self.e[..self.n] {
+            out[i as usize] += a * dx[j as usize];
+        }
+        out
+    }
 }
 
 /// Sequential scalar updates of S states, gated; returns the innovation and,
@@ -427,7 +531,8 @@ impl Ekf {
             odo_scale: 0.0,
             odo_mis_rad: (0.0, 0.0),
             cov_dt_s: 0.0,
-            cov_dv_b: Vector3::zeros(),
+            cov_dv_n: Vector3::zeros(),
+            step_f: None,
             odo_disp_b_m: Vector3::zeros(),
             odo_dt_s: 0.0,
             distance_m: 0.0,
@@ -445,6 +550,19 @@ impl Ekf {
             ),
             gm_decay: (f64::NAN, 1.0, 1.0),
         })
+        .map(|mut ekf| {
+            ekf.step_f = ekf.sparse_step_f(&ekf.linearization(&Vector3::zeros()));
+            ekf
+        })
+    }
+
+    /// [`Self::step_f`] at `lin` (None with the 27 states).
+    fn sparse_step_f(&self, lin: &Linearization) -> Option<SparseF> {
+        let f = dynamics_in::<N>(lin, &self.cfg.class, self.direction);
+        match self.p {
+            Covariance::Velocity(_) => SparseF::without_tilt_block(&f),
+            Covariance::Position(_) => None,
+        }
     }
 
     pub fn config(&self) -> &FilterConfig {
@@ -506,7 +624,8 @@ impl Ekf {
         self.odo_disp_b_m += 0.5 * (v0_b + v1_b) * c.dt_s;
         self.odo_dt_s += c.dt_s;
         self.cov_dt_s += c.dt_s;
-        self.cov_dv_b += c.dv_m_s;
+        let dv_n = self.state.att * c.dv_m_s;
+        self.cov_dv_n += dv_n;
         // Expected value of a Gauss–Markov bias decays with its correlation time.
         // (the factors computed once per sample interval: it hardly changes)
         if self.gm_decay.0 != c.dt_s {
@@ -525,7 +644,7 @@ impl Ekf {
             self.relevel = Some((Vector3::zeros(), 0.0));
         }
         if let Some((sum, t)) = &mut self.relevel {
-            *sum += self.state.att * c.dv_m_s;
+            *sum += dv_n;
             *t += c.dt_s;
         }
         if self.cov_dt_s >= self.cfg.cov_period_s - 1e-9 {
@@ -553,6 +672,8 @@ impl Ekf {
             return Ok(());
         };
         self.state.att = r * self.state.att;
+        // The interval's Σ C Δv so far was resolved with the old attitude.
+        self.cov_dv_n = r * self.cov_dv_n;
         let speed = self.odo_speed_m_s;
         let axis_n = self.state.att * Vector3::x();
         self.state.vel_enu_m_s = speed * axis_n;
@@ -612,7 +733,7 @@ impl Ekf {
             // attitude: the wheels, not the accelerometers, carry the motion
             // in a gap, so tilt errors do not grow velocity errors here.
             self.cov_dt_s = h;
-            self.cov_dv_b = Vector3::zeros();
+            self.cov_dv_n = Vector3::zeros();
             self.covariance_step()?;
             let mut q = StateVec::zeros();
             for i in 0..3 {
@@ -672,8 +793,20 @@ impl Ekf {
         })
     }
 
-    fn linearization(&self, f_b_m_s2: &Vector3<f64>) -> Linearization {
-        Linearization::at(&self.state, f_b_m_s2)
+    /// F's linearization at the state, with the specific force `f_n_m_s2`
+    /// (ENU) of the interval: its navigation-frame mean Σ C Δv / Δt. The
+    /// body-frame sum turned by the end attitude was off by half the
+    /// interval's rotation: in a bend (0.06 rad at 0.4 rad/s over 0.3 s),
+    /// and as the tool rolls (gravity tilted by ½ p Δt, a spurious horizontal
+    /// force of ~0.01 m/s² at a turn per 2 km), which gave the along-track
+    /// odometer rows heading information the data do not hold (BENCHMARKS.md,
+    /// session 13: `s1000_n15` lost every marker, its heading σ 1440" ->
+    /// 607" over 1000 m without one while 4.3σ off).
+    fn linearization(&self, f_n_m_s2: &Vector3<f64>) -> Linearization {
+        Linearization {
+            f_n_m_s2: *f_n_m_s2,
+            ..Linearization::at(&self.state, &Vector3::zeros())
+        }
     }
 
     /// Thornton time update over the accumulated interval.
@@ -682,13 +815,23 @@ impl Ekf {
         if dt <= 0.0 {
             return Ok(());
         }
-        let lin = self.linearization(&(self.cov_dv_b / dt));
+        let lin = self.linearization(&(self.cov_dv_n / dt));
         let (class, dir) = (&self.cfg.class, self.direction);
-        on_cov!(&mut self.p, p => time_step(p, &lin, class, dir, dt)).map_err(|e| {
+        let r = match &mut self.p {
+            Covariance::Velocity(p) => {
+                let f = dynamics_in::<N>(&lin, class, dir);
+                self.step_f = SparseF::without_tilt_block(&f);
+                time_step(p, &f, class, dt)
+            }
+            Covariance::Position(p) => {
+                time_step(p, &dynamics_in::<N_DR>(&lin, class, dir), class, dt)
+            }
+        };
+        r.map_err(|e| {
             anyhow::anyhow!("covariance time update at t={} ns: {e:?}", self.state.t_ns)
         })?;
         self.cov_dt_s = 0.0;
-        self.cov_dv_b = Vector3::zeros();
+        self.cov_dv_n = Vector3::zeros();
         Ok(())
     }
 
@@ -704,7 +847,10 @@ impl Ekf {
         s.vel_enu_m_s -= Vector3::from(dx.fixed_rows::<3>(VEL));
         // C_true = (I + [φ×]) C_est: a nav-frame rotation by +φ.
         let phi: Vector3<f64> = dx.fixed_rows::<3>(ATT).into();
-        s.att = UnitQuaternion::from_scaled_axis(phi) * s.att;
+        let turn = UnitQuaternion::from_scaled_axis(phi);
+        s.att = turn * s.att;
+        // The interval's Σ C Δv so far, resolved with the corrected attitude.
+        self.cov_dv_n = turn * self.cov_dv_n;
         self.gyro_bias_rad_s += Vector3::from(dx.fixed_rows::<3>(BG_CONST));
         self.gyro_gm_rad_s += Vector3::from(dx.fixed_rows::<3>(BG_GM));
         self.accel_bias_m_s2 += Vector3::from(dx.fixed_rows::<3>(BA_CONST));
@@ -779,7 +925,23 @@ impl Ekf {
         let v_odo_b = speed * Vector3::new(1.0, mu_z, -mu_y);
         let y = v_ins_b - v_odo_b;
         let c = self.state.dcm();
-        let h = model::odometer_velocity_h(&c, &self.state.vel_enu_m_s, speed);
+        let h_now = model::odometer_velocity_h(&c, &self.state.vel_enu_m_s, speed);
+        // H at the state time t, P at the last covariance step t_k, up to one
+        // covariance period earlier: the rows act on the error at t_k through
+        // Φ(t, t_k), z = H Φ δx_k (the estimate is carried to t by Φ, see
+        // [`Self::update_carried`]). With H alone, δv = v × φ would belong to
+        // the velocity at t_k, and wherever the velocity turned or grew since
+        // (bends, stall exits) a heading error seemed to move the body
+        // velocity, so these rows "measured" it (BENCHMARKS.md, session 13:
+        // after the 60 s IMU gap of tests/reliability.rs the heading error
+        // peaked at 3.0σ, 1.3σ with Φ). The noise of [t_k, t] left out of
+        // H P Hᵀ is under 1e-4 of R (white accelerometer noise over 0.3 s
+        // against the non-holonomic σ).
+        let phi = self.pending_transition()?;
+        let h = match &phi {
+            Some(phi) => phi.rows(&h_now),
+            None => h_now,
+        };
         let (r_along, r_across) = heading_linearization_variance(speed, self.heading_variance());
         let r = SVector::<f64, 3>::new(
             (ds_sigma_m / t).powi(2) + r_along,
@@ -793,9 +955,49 @@ impl Ekf {
         {
             // The chainage follows the INS's path over the window instead.
             self.distance_m += sign * (v_ins_b.x.abs() * t - ds_m);
-            return self.nhc_only(&h, &r, &y, s_along).map(Some);
+            return self.nhc_only(&h, &r, &y, s_along, phi.as_ref()).map(Some);
         }
-        self.update(&h, &r, &y, Gate::None).map(Some)
+        self.update_carried(&h, &r, &y, phi.as_ref()).map(Some)
+    }
+
+    /// Φ(t, t_k) − I from the last covariance step t_k to the state time t
+    /// (F at t_k, its [f×] the interval's; [`SparseF`]) for the 24-state
+    /// covariance; None when P is at the state time. The 27-state covariance
+    /// (odometer as position, whose zIII update steps anyway) is stepped to
+    /// the state time instead.
+    fn pending_transition(&mut self) -> anyhow::Result<Option<SparseF>> {
+        let dt_s = self.cov_dt_s;
+        if dt_s <= 0.0 {
+            return Ok(None);
+        }
+        let phi = self
+            .step_f
+            .and_then(|f| f.over(dt_s, &self.cov_dv_n, self.direction));
+        if phi.is_none() {
+            self.covariance_step()?;
+        }
+        Ok(phi)
+    }
+
+    /// An ungated update whose rows `h` (= H Φ) act on the error at the last
+    /// covariance step; the estimate δx_k is fed back at the state time as
+    /// Φ δx_k (the error dynamics are linear over the step). Without `phi`,
+    /// [`Self::update`].
+    fn update_carried<const M: usize>(
+        &mut self,
+        h: &SMatrix<f64, M, N>,
+        r_diag: &SVector<f64, M>,
+        y: &SVector<f64, M>,
+        phi: Option<&SparseF>,
+    ) -> anyhow::Result<Innovation<M>> {
+        match (phi, &mut self.p) {
+            (Some(phi), Covariance::Velocity(p)) => {
+                let r = update_with(p, h, r_diag, y, Gate::None)
+                    .map(|(inn, dx)| (inn, dx.map(|dx| phi.carry(&dx))));
+                self.finish_update(r)
+            }
+            _ => self.update(h, r_diag, y, Gate::None),
+        }
     }
 
     /// Whether the along-track innovation `y_m_s` of the odometer rows `h`
@@ -834,11 +1036,12 @@ impl Ekf {
         r: &SVector<f64, 3>,
         y: &SVector<f64, 3>,
         s_along: f64,
+        phi: Option<&SparseF>,
     ) -> anyhow::Result<Innovation<3>> {
         let h2: SMatrix<f64, 2, N> = h.fixed_rows::<2>(1).into_owned();
         let r2 = SVector::<f64, 2>::new(r[1], r[2]);
         let y2 = SVector::<f64, 2>::new(y[1], y[2]);
-        let inn = self.update(&h2, &r2, &y2, Gate::None)?;
+        let inn = self.update_carried(&h2, &r2, &y2, phi)?;
         Ok(Innovation {
             y: *y,
             s_diag: SVector::<f64, 3>::new(s_along, inn.s_diag[0], inn.s_diag[1]),
@@ -1012,8 +1215,14 @@ impl Ekf {
         };
         let c = self.state.dcm();
         let v_b = c.transpose() * y;
+        // Rows at t on the covariance of the last step, as in zIV.
+        let phi = self.pending_transition()?;
+        let at_step = |h: SMatrix<f64, 3, N>| match &phi {
+            Some(phi) => phi.rows(&h),
+            None => h,
+        };
         if let Some((s_along, hv)) = self.ins_disagreement(v_b.x, floor_m_s, r[0], || {
-            model::odometer_velocity_h(&c, &y, v_b.x)
+            at_step(model::odometer_velocity_h(&c, &y, v_b.x))
         }) {
             // The chainage follows the INS's path over the window.
             self.distance_m += match self.direction {
@@ -1025,10 +1234,12 @@ impl Ekf {
             let nhc = self.cfg.nhc_sigma_m_s.powi(2);
             let rb = SVector::<f64, 3>::new(r[0], nhc, nhc);
             let yb = SVector::<f64, 3>::new(v_b.x, yb.y, yb.z);
-            return self.nhc_only(&hv, &rb, &yb, s_along).map(Some);
+            return self
+                .nhc_only(&hv, &rb, &yb, s_along, phi.as_ref())
+                .map(Some);
         }
-        self.update(&model::zero_velocity_h(), &r, &y, Gate::None)
-            .map(Some)
+        let h = at_step(model::zero_velocity_h());
+        self.update_carried(&h, &r, &y, phi.as_ref()).map(Some)
     }
 
     /// Noise covariance (ENU, m²) of a marker fix: the survey's 1σ
@@ -1102,5 +1313,142 @@ impl Ekf {
             Vector3::new(d[POS], d[POS + 1], d[POS + 2]).map(f64::sqrt),
             Vector3::new(d[ATT], d[ATT + 1], d[ATT + 2]).map(f64::sqrt),
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A filter 0.5 s into a bend at 10 °/s while speeding up at 0.5 m/s²
+    /// from 2 m/s east, its covariance stepped at 0.3 s (0.2 s pending), the
+    /// odometer window open since the start.
+    fn in_a_bend(direction: Direction) -> Ekf {
+        let state = NavState {
+            t_ns: 1_000_000_000,
+            pos: Geodetic {
+                lat_rad: 55f64.to_radians(),
+                lon_rad: 37f64.to_radians(),
+                height_m: 150.0,
+            },
+            vel_enu_m_s: Vector3::new(2.0, 0.0, 0.0),
+            att: UnitQuaternion::identity(),
+        };
+        let cfg = FilterConfig::default();
+        let var = model::initial_variances(
+            &cfg.class,
+            Vector3::repeat(0.5),
+            0.05,
+            Vector3::new(0.05f64, 0.05, 0.5).map(f64::to_radians),
+        );
+        let mut ekf = Ekf::new(state, &var, direction, cfg).unwrap();
+        let (dt, rate, accel) = (0.005, 10f64.to_radians(), 0.5);
+        let mut prev: Option<ImuIncrement> = None;
+        for k in 1..=100 {
+            let speed = 2.0 + accel * dt * k as f64;
+            let t_ns = match direction {
+                Direction::Forward => 1_000_000_000 + k * 5_000_000,
+                Direction::Backward => 1_000_000_000 - k * 5_000_000,
+            };
+            let inc = ImuIncrement {
+                t_ns,
+                dt_s: dt,
+                dtheta_rad: Vector3::new(0.0, 0.0, rate * dt),
+                dv_m_s: Vector3::new(accel, speed * rate, 9.81) * dt,
+            };
+            ekf.propagate(prev.as_ref(), &inc).unwrap();
+            prev = Some(inc);
+        }
+        ekf
+    }
+
+    /// The sparse H Φ and Φ δx equal the dense products with F at a rolled,
+    /// pitched, turning state (every C entry non-zero, so F's pattern is
+    /// full), its velocity-attitude block [f×] from the interval's Σ C Δv,
+    /// both directions of time; to rounding (1e-12 relative).
+    #[test]
+    fn sparse_transition_equals_the_dense_product() {
+        let att = UnitQuaternion::from_euler_angles(0.7, -0.3, 2.1);
+        let s = NavState {
+            t_ns: 0,
+            pos: Geodetic {
+                lat_rad: 0.9,
+                lon_rad: 0.6,
+                height_m: 120.0,
+            },
+            vel_enu_m_s: Vector3::new(1.5, -2.0, 0.3),
+            att,
+        };
+        let cfg = FilterConfig::default();
+        let (dt, dv_n) = (0.2, Vector3::new(0.3, -0.1, 1.96));
+        for direction in [Direction::Forward, Direction::Backward] {
+            let lin = Linearization::at(&s, &Vector3::zeros());
+            let f = dynamics_in::<N>(&lin, &cfg.class, direction);
+            let sparse = SparseF::without_tilt_block(&f)
+                .and_then(|f| f.over(dt, &dv_n, direction))
+                .expect("F's pattern fits");
+            let lin_dv = Linearization {
+                f_n_m_s2: dv_n / dt,
+                ..lin
+            };
+            let phi =
+                model::StateMat::identity() + dynamics_in::<N>(&lin_dv, &cfg.class, direction) * dt;
+            let h = SMatrix::<f64, 3, N>::from_fn(|i, j| ((i * N + j) as f64 * 0.37).sin());
+            let dx = StateVec::from_fn(|i, _| (i as f64 * 1.3).cos());
+            let scale = (phi.abs().max()) * (h.abs().max() + dx.abs().max());
+            assert!((sparse.rows(&h) - h * phi).abs().max() < 1e-12 * scale);
+            assert!((sparse.carry(&dx) - phi * dx).abs().max() < 1e-12 * scale);
+        }
+    }
+
+    /// The zIV update on a covariance 0.2 s old (rows H Φ, the estimate
+    /// carried by Φ) equals the update after stepping the covariance to the
+    /// state time: they differ by the second-order terms of Φ and the order
+    /// of Q against the update, under 1e-3 of each navigation variance and
+    /// under 1 % of the heading information the update gains. H alone on the
+    /// old covariance, the defect this replaces, overstates that gain by 9 %
+    /// here (the velocity turned 2° and grew 5 % since the step): the bound
+    /// of 5 % shows the test can tell them apart.
+    #[test]
+    fn odometer_update_on_a_pending_covariance_equals_the_update_after_a_step() {
+        let hdg = ATT + 2;
+        for direction in [Direction::Forward, Direction::Backward] {
+            let ds_m = 1.05;
+            let mut carried = in_a_bend(direction);
+            assert!(carried.cov_dt_s > 0.19, "{}", carried.cov_dt_s);
+            let mut stepped = carried.clone();
+            let mut stale = carried.clone();
+            carried.update_odometer(ds_m, 0.002).unwrap().unwrap();
+            carried.covariance_step().unwrap();
+            stepped.covariance_step().unwrap();
+            let prior = stepped.nav_covariance();
+            stepped.update_odometer(ds_m, 0.002).unwrap().unwrap();
+            // The old update: H at t on the covariance of the last step.
+            let t = stale.odo_dt_s;
+            let h =
+                model::odometer_velocity_h(&stale.state.dcm(), &stale.state.vel_enu_m_s, ds_m / t);
+            let y = stale.odo_disp_b_m / t - ds_m / t * Vector3::x();
+            let nhc = stale.cfg.nhc_sigma_m_s.powi(2);
+            let r = SVector::<f64, 3>::new((0.002 / t).powi(2), nhc, nhc);
+            stale.update(&h, &r, &y, Gate::None).unwrap();
+            stale.covariance_step().unwrap();
+            let (a, b, s) = (
+                carried.nav_covariance(),
+                stepped.nav_covariance(),
+                stale.nav_covariance(),
+            );
+            for i in 0..9 {
+                let rel = (a[(i, i)] / b[(i, i)] - 1.0).abs();
+                assert!(rel < 1e-3, "{direction:?} state {i}: {a:?} vs {b:?}");
+            }
+            let gain = |x: &SMatrix<f64, 9, 9>| prior[(hdg, hdg)] - x[(hdg, hdg)];
+            let (ga, gb, gs) = (gain(&a), gain(&b), gain(&s));
+            assert!(gb > 0.05 * prior[(hdg, hdg)], "{direction:?}: gain {gb}");
+            assert!((ga / gb - 1.0).abs() < 0.01, "{direction:?}: {ga} vs {gb}");
+            assert!(
+                (gs / gb - 1.0).abs() > 0.05,
+                "{direction:?}: stale {gs} vs {gb}"
+            );
+        }
     }
 }
