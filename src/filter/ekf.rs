@@ -442,6 +442,15 @@ impl SparseF {
         out
     }
 
+    /// The rows `h` at t as they act on the error at the last step: H Φ
+    /// with `phi`, H itself when P is at the state time.
+    fn rows_at_step<const M: usize>(
+        phi: Option<&Self>,
+        h: SMatrix<f64, M, N>,
+    ) -> SMatrix<f64, M, N> {
+        phi.map_or(h, |phi| phi.rows(&h))
+    }
+
     /// Φ δx: an error estimated at t_k, carried to t.
     fn carry(&self, dx: &StateVec) -> StateVec {
         let mut out = *dx;
@@ -938,10 +947,7 @@ impl Ekf {
         // H P Hᵀ is under 1e-4 of R (white accelerometer noise over 0.3 s
         // against the non-holonomic σ).
         let phi = self.pending_transition()?;
-        let h = match &phi {
-            Some(phi) => phi.rows(&h_now),
-            None => h_now,
-        };
+        let h = SparseF::rows_at_step(phi.as_ref(), h_now);
         let (r_along, r_across) = heading_linearization_variance(speed, self.heading_variance());
         let r = SVector::<f64, 3>::new(
             (ds_sigma_m / t).powi(2) + r_along,
@@ -1217,10 +1223,7 @@ impl Ekf {
         let v_b = c.transpose() * y;
         // Rows at t on the covariance of the last step, as in zIV.
         let phi = self.pending_transition()?;
-        let at_step = |h: SMatrix<f64, 3, N>| match &phi {
-            Some(phi) => phi.rows(&h),
-            None => h,
-        };
+        let at_step = |h| SparseF::rows_at_step(phi.as_ref(), h);
         if let Some((s_along, hv)) = self.ins_disagreement(v_b.x, floor_m_s, r[0], || {
             at_step(model::odometer_velocity_h(&c, &y, v_b.x))
         }) {
