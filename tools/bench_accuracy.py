@@ -439,6 +439,9 @@ class SpacingSummary:
     used_markers: list[float] = dataclasses.field(default_factory=list)
     # H80 in the middle third of the marker intervals: forward / smoothed.
     mid_gain: list[float] = dataclasses.field(default_factory=list)
+    # The same ratio of the 80 % radii the filters' own sigmas give there
+    # (median over the points): the gain the model predicts for the merge.
+    mid_gain_sigma: list[float] = dataclasses.field(default_factory=list)
     # Leave-one-out: residual H80 / true error H80 of the prediction.
     loo_ratio: list[float] = dataclasses.field(default_factory=list)
     # The same with the survey's and pass timing's noise taken out (process's
@@ -472,6 +475,10 @@ def summarize(spacing_m: float, results: list[CaseResult]) -> SpacingSummary:
             if c.get("middle_third") and fc is not None and fc.get("middle_third"):
                 s.mid_gain.append(ratio(fc["middle_third"]["horizontal_m"]["p80"],
                                         c["middle_third"]["horizontal_m"]["p80"]))
+                fb = fc["middle_third"].get("horizontal_bound80_m")
+                sb = c["middle_third"].get("horizontal_bound80_m")
+                if fb and sb:
+                    s.mid_gain_sigma.append(ratio(fb["p50"], sb["p50"]))
         cv = e.get("crossval")
         if cv:
             s.loo_ratio.append(ratio(cv["residual_h80_m"], cv["true_error_h80_m"]))
@@ -523,6 +530,7 @@ def class_table(summaries: list[SpacingSummary]) -> str:
     """The main table: figures of the matching spacing class."""
     header = ["spacing m", "seeds", "H80 m", "H95 m", "V80 m", "V95 m", "H95/H80", "V95/V80",
               "inside 80 % bound H/V", "mid-interval H80 forward/smoothed",
+              "mid-interval 80 % radius of the sigmas forward/smoothed",
               "leave-one-out H80 residual/true",
               "leave-one-out noise taken out, estimate/true H80 / V80",
               "markers used (median)", "process s (median)", "target H80/V80", "met?"]
@@ -547,6 +555,7 @@ def class_table(summaries: list[SpacingSummary]) -> str:
             spread(h_ratio, fmt_ratio), spread(v_ratio, fmt_ratio),
             inside,
             spread(s.mid_gain, fmt_ratio),
+            spread(s.mid_gain_sigma, fmt_ratio) if s.mid_gain_sigma else "n/a",
             spread(s.loo_ratio, fmt_ratio),
             (f"{spread(s.loo_solution_h, fmt_ratio)} / {spread(s.loo_solution_v, fmt_ratio)}"
              if s.loo_solution_h else "n/a"),

@@ -68,6 +68,12 @@ pub struct MiddleThird {
     pub points: usize,
     pub horizontal_m: Percentiles,
     pub vertical_m: Percentiles,
+    /// The horizontal 80 % radius the solution's own sigmas imply at these
+    /// points, sqrt(χ²₂(0.8) (σ_E² + σ_N²) / 2) (exact for a circular
+    /// ellipse), as percentiles over the points; `None` without sigmas. The
+    /// forward filter's over the smoother's is the gain the filter's model
+    /// predicts for the merge.
+    pub horizontal_bound80_m: Option<Percentiles>,
 }
 
 /// Share of points inside their own reported 80 % bound (2-D ellipse
@@ -194,6 +200,8 @@ struct Point {
     vertical_m: f64,
     /// (inside horizontal 80 % ellipse, inside vertical 80 % interval), when sigmas exist.
     inside_80: Option<(bool, bool)>,
+    /// The horizontal 80 % radius of the reported sigmas (`MiddleThird`).
+    bound80_h_m: Option<f64>,
 }
 
 fn geodetic(s: &NavState) -> Geodetic {
@@ -309,11 +317,14 @@ pub fn evaluate(
             let h2 = (d_enu.x / sig.x).powi(2) + (d_enu.y / sig.y).powi(2);
             (h2 <= CHI2_2DOF_80, d_enu.z.abs() <= Z_80 * sig.z)
         });
+        let bound80_h_m =
+            inside_80.map(|_| (CHI2_2DOF_80 * (sig.x.powi(2) + sig.y.powi(2)) / 2.0).sqrt());
         points.push(Point {
             t_ns: t,
             horizontal_m: d_enu.x.hypot(d_enu.y),
             vertical_m: d_enu.z.abs(),
             inside_80,
+            bound80_h_m,
         });
         truth_distance.push(dist);
     }
@@ -334,7 +345,10 @@ pub fn evaluate(
         })
         .collect();
     type Errors = (Vec<f64>, Vec<f64>);
-    let mut classes: Vec<(Errors, Errors)> = vec![Default::default(); SPACING_CLASSES_M.len()];
+    // Per class: all errors, the middle third's errors, the middle third's
+    // 80 % radii from the sigmas.
+    let mut classes: Vec<(Errors, Errors, Vec<f64>)> =
+        vec![Default::default(); SPACING_CLASSES_M.len()];
     let mut between = 0usize;
     let mut inside_between: Vec<(bool, bool)> = Vec::new();
     for (i, p) in points.iter().enumerate() {
@@ -352,6 +366,7 @@ pub fn evaluate(
             if (1.0 / 3.0..=2.0 / 3.0).contains(&along) {
                 classes[c].1.0.push(p.horizontal_m);
                 classes[c].1.1.push(p.vertical_m);
+                classes[c].2.extend(p.bound80_h_m);
             }
         }
     }
@@ -380,9 +395,9 @@ pub fn evaluate(
         classes: classes
             .into_iter()
             .zip(SPACING_CLASSES_M)
-            .filter(|(((h, _), _), _)| !h.is_empty())
+            .filter(|(((h, _), _, _), _)| !h.is_empty())
             .map(
-                |(((mut h, mut v), (mut mh, mut mv)), max_spacing_m)| ClassReport {
+                |(((mut h, mut v), (mut mh, mut mv), mut mb), max_spacing_m)| ClassReport {
                     max_spacing_m,
                     points: h.len(),
                     horizontal_m: Percentiles::of(&mut h),
@@ -391,6 +406,8 @@ pub fn evaluate(
                         points: mh.len(),
                         horizontal_m: Percentiles::of(&mut mh),
                         vertical_m: Percentiles::of(&mut mv),
+                        horizontal_bound80_m: (mb.len() == mh.len())
+                            .then(|| Percentiles::of(&mut mb)),
                     }),
                 },
             )
