@@ -113,7 +113,8 @@ enum Command {
         #[arg(long)]
         calibration: Option<PathBuf>,
         /// Exit 1 (after writing the output) when the run fails the quality thresholds:
-        /// separation beyond 3 sigma on over 2 % of the route, damaged or faulty input,
+        /// separation beyond 3 sigma on over 2 % of the route or a flagged separation
+        /// stretch, damaged or faulty input,
         /// innovations inconsistent with the model, or over one marker in ten rejected.
         #[arg(long)]
         strict: bool,
@@ -473,6 +474,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                                 .join(", ")
                         )
                     }
+                );
+                eprintln!(
+                    "process: {} separation stretch(es) flagged (peak at or beyond {:.2} sigma, the level a run of this length with honest sigmas reaches once in a thousand){}",
+                    q.flagged_stretches.len(),
+                    q.flag_level_sigma,
+                    q.flagged_stretches
+                        .iter()
+                        .map(|(a, b, n)| format!(" {a:.0}-{b:.0} m ({n:.1} sigma)"))
+                        .collect::<Vec<_>>()
+                        .join(",")
                 );
             }
             if stats {

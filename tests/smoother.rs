@@ -312,6 +312,10 @@ fn separation_is_backward_minus_forward_and_small_on_a_clean_run() {
         .unwrap();
     let q: serde_json::Value = serde_json::from_str(&meta["quality"]).unwrap();
     assert!(q["share_beyond_3_sigma"].as_f64().unwrap() < 0.05, "{q}");
+    // Nothing is flagged on a clean run: the flag level is the one an honest
+    // run of this length reaches once in a thousand (above 3σ).
+    assert!(q["flag_level_sigma"].as_f64().unwrap() > 3.0, "{q}");
+    assert_eq!(q["flagged_stretches"].as_array().unwrap().len(), 0, "{q}");
 }
 
 #[test]
@@ -459,6 +463,16 @@ fn an_ungated_blunder_stands_out_at_its_chainage() {
         .iter()
         .any(|s| s[0].as_f64().unwrap() <= d + 100.0 && s[1].as_f64().unwrap() >= d - 100.0);
     assert!(near, "no separation stretch near {d:.0} m: {q}");
+    // And it is flagged: its peak passes the route's once-in-a-thousand level.
+    let flagged_near = q["flagged_stretches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|s| s[0].as_f64().unwrap() <= d + 100.0 && s[1].as_f64().unwrap() >= d - 100.0);
+    assert!(
+        flagged_near,
+        "the stretch near {d:.0} m is not flagged: {q}"
+    );
 
     // Gated (the default), the blunder is rejected and no marker window stands out.
     let out = tmp.path().join("gated.mcap");

@@ -31,6 +31,7 @@ import argparse
 import concurrent.futures
 import datetime
 import json
+import math
 import shlex
 import statistics
 import subprocess
@@ -74,6 +75,7 @@ def process(pignav: str, case: Path) -> dict[str, Any]:
     sq = [0.0, 0.0, 0.0]
     beyond = [0, 0, 0]
     n = 0
+    series: list[tuple[float, float, float, float]] = []
     with open(out, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _, _, _, m in reader.iter_decoded_messages(topics=["/nav/separation"]):
@@ -82,6 +84,7 @@ def process(pignav: str, case: Path) -> dict[str, Any]:
                 sq[i] += x * x
                 beyond[i] += abs(x) > 3.0
             n += 1
+            series.append((m.distance_m, v.x, v.y, v.z))
         meta = {}
         for rec in reader.iter_metadata():
             if rec.name == "pignav.processing":
@@ -93,9 +96,60 @@ def process(pignav: str, case: Path) -> dict[str, Any]:
         "mean_sq": [s / n for s in sq],
         "beyond3": [b / n for b in beyond],
         "epochs": n,
+        "lag_products": lag_products(series),
         "quality": json.loads(meta["quality"]),
         "innovations": {c["measurement"]: c for c in json.loads(meta["innovations"])},
     }
+
+
+GRID_M = 50.0
+MAX_LAG = 80  # × GRID_M: 4 km
+
+
+def lag_products(series: list[tuple[float, float, float, float]]) -> list[list[float]]:
+    """Per axis and chainage lag k × GRID_M (k < MAX_LAG): the sum of z(s) z(s + lag)
+    and its count, [[sum, count] ...] flattened per axis, with z the normalized
+    separation resampled on a GRID_M chainage grid (linear interpolation; the
+    chainage sorted, a stall's epochs collapse). Summed over the runs they give
+    the autocorrelation by chainage (no demeaning: E z = 0 for honest filters)."""
+    pts = sorted(series)
+    if len(pts) < 2:
+        return [[0.0, 0.0] * MAX_LAG for _ in range(3)]
+    grid: list[tuple[float, float, float]] = []
+    j = 0
+    s = pts[0][0]
+    while s <= pts[-1][0]:
+        while j + 2 < len(pts) and pts[j + 1][0] < s:
+            j += 1
+        (d0, *a), (d1, *b) = pts[j], pts[j + 1]
+        w = 0.0 if d1 <= d0 else min(max((s - d0) / (d1 - d0), 0.0), 1.0)
+        grid.append(tuple(x + w * (y - x) for x, y in zip(a, b)))
+        s += GRID_M
+    out = []
+    for axis in range(3):
+        acc = []
+        for k in range(MAX_LAG):
+            prods = [grid[i][axis] * grid[i + k][axis] for i in range(len(grid) - k)]
+            acc += [sum(prods), float(len(prods))]
+        out.append(acc)
+    return out
+
+
+def correlation_lengths(runs: list[dict[str, Any]]) -> list[tuple[float, list[float]]]:
+    """Per axis: the lag (m) where the autocorrelation pooled over the runs first
+    falls below 1/e, and its values at 0.5, 1, 2 and 3 km."""
+    res = []
+    for axis in range(3):
+        c = []
+        for k in range(MAX_LAG):
+            num = sum(r["lag_products"][axis][2 * k] for r in runs)
+            cnt = sum(r["lag_products"][axis][2 * k + 1] for r in runs)
+            c.append(num / cnt if cnt else 0.0)
+        rho = [x / c[0] if c[0] > 0 else 0.0 for x in c]
+        first = next((k for k, x in enumerate(rho) if x < math.exp(-1.0)), MAX_LAG)
+        at = [rho[int(km * 1000 / GRID_M)] for km in (0.5, 1, 2, 3)]
+        res.append((first * GRID_M, at))
+    return res
 
 
 def fmt_spread(values: list[float], digits: int = 2) -> str:
@@ -137,6 +191,12 @@ def report(argv: Sequence[str], args: argparse.Namespace, runs: list[dict[str, A
                          ", ".join(f"{k} {v}" for k, v in sorted(verdicts.items())),
                          str(flagged)])
     share = [100.0 * r["quality"]["share_beyond_3_sigma"] for r in runs]
+    corr = correlation_lengths(runs)
+    corr_rows = [[axis, f"{lag:.0f}", " / ".join(f"{x:.2f}" for x in at)]
+                 for axis, (lag, at) in zip("ENU", corr)]
+    levels = [r["quality"].get("flag_level_sigma") for r in runs]
+    flagged_runs = [r for r in runs if r["quality"].get("flagged_stretches")]
+    peaks = sorted(((r["quality"]["max_normalized"], r["case"]) for r in runs), reverse=True)
     lines = [
         "## Quality control over the benchmark runs (issue 11, tools/bench_quality.py)",
         "",
@@ -155,8 +215,23 @@ def report(argv: Sequence[str], args: argparse.Namespace, runs: list[dict[str, A
                         "beyond 3 sigma", "honest", "honest"], rows),
         "",
         f"Share of the route beyond 3 sigma (quality summary): {fmt_spread(share, 2)} %; "
-        f"runs with any stretch flagged: {sum(1 for r in runs if r['quality']['worst_stretches'])}"
-        f" of {len(runs)}.",
+        f"runs with a stretch beyond 3 sigma: "
+        f"{sum(1 for r in runs if r['quality']['worst_stretches'])} of {len(runs)}.",
+        "",
+        "Autocorrelation of the normalized separation by chainage, pooled over the runs "
+        f"(resampled every {GRID_M:g} m): the lag of its fall below 1/e, and its value at "
+        "0.5 / 1 / 2 / 3 km:",
+        "",
+        markdown_table(["axis", "1/e lag m", "at 0.5 / 1 / 2 / 3 km"], corr_rows),
+        "",
+        (f"Flagged stretches (peak at or beyond the route's flag level, "
+         f"{fmt_spread([x for x in levels if x is not None], 2)} sigma): "
+         f"**{len(flagged_runs)} of {len(runs)} runs**"
+         + (f" ({', '.join(r['case'] for r in flagged_runs)})" if flagged_runs else "")
+         + "; the largest peaks: "
+         + ", ".join(f"{c} {p:.2f}" for p, c in peaks[:5]) + " sigma."
+         if all(x is not None for x in levels) else "Flagged stretches: not in this build's "
+         "quality summary."),
         "",
         "Innovations (both passes): NIS ratio (sum over expectation, 1 = consistent), "
         "verdicts and flagged windows (1 km) over the runs:",

@@ -2769,7 +2769,8 @@ fn write_output(
 impl ProcessSummary {
     /// The reasons the run fails the `--strict` quality thresholds (empty:
     /// it passes): the two filters' positions apart by more than 3 combined
-    /// sigmas on more than 2 % of the route; any damage or fault in the
+    /// sigmas on more than 2 % of the route, or a flagged separation stretch
+    /// ([`separation_flag_level`]); any damage or fault in the
     /// input; a measurement type whose innovations disagree with the model
     /// (over the run or in a flagged window); more than one marker in ten
     /// rejected.
@@ -2779,6 +2780,13 @@ impl ProcessSummary {
             why.push(format!(
                 "forward/backward separation beyond 3 sigma on {:.1} % of the route (threshold 2 %)",
                 100.0 * self.quality.share_beyond_3_sigma
+            ));
+        }
+        if let Some(&(a, b, n)) = self.quality.flagged_stretches.first() {
+            why.push(format!(
+                "{} forward/backward separation stretch(es) flagged, worst {a:.0}-{b:.0} m at {n:.1} sigma (flag level {:.2} sigma for this route)",
+                self.quality.flagged_stretches.len(),
+                self.quality.flag_level_sigma
             ));
         }
         if self.input_faults > 0 {
@@ -2878,9 +2886,64 @@ fn separation(f: &NavPoint, b: &NavPoint, distance_m: f64) -> msg::Separation {
 /// Normalized separation beyond which a stretch is weak.
 const SEPARATION_WEAK: f64 = 3.0;
 
+/// Chainage over which the normalized separation decorrelates, m: the lag of
+/// its autocorrelation's fall to 1/e is 1.2 / 1.4 / 2.0 km (E / N / U) over
+/// the 80 runs of the accuracy benchmark (BENCHMARKS.md, quality section);
+/// the shortest, rounded down, counts the most independent samples and so
+/// gives the highest flag level (the fewest false alarms).
+const SEPARATION_CORRELATION_M: f64 = 1000.0;
+
+/// Probability that a run whose sigmas are honest has a flagged stretch: one
+/// clean run in a thousand, the rate at which an innovation window is
+/// flagged (`innovations::WINDOW_QUANTILE_Z`, 99.9 %).
+const SEPARATION_FALSE_ALARM: f64 = 1e-3;
+
+/// The normalized separation a stretch must reach to be flagged on a route of
+/// `route_m`: the two-sided normal level exceeded with probability
+/// [`SEPARATION_FALSE_ALARM`] over the run, Bonferroni over its independent
+/// samples (3 axes × route / [`SEPARATION_CORRELATION_M`], at least 3), never
+/// below [`SEPARATION_WEAK`]. A fixed 3σ line is crossed somewhere on a 20 km
+/// run with honest sigmas about one time in twelve (0.27 % per axis and
+/// sample, 60 samples: one run in seven); this level keeps the false alarms of a long run as
+/// rare as of a short one (20 km: 4.31σ, 114 km: 4.67σ).
+pub fn separation_flag_level(route_m: f64) -> f64 {
+    let tests = 3.0 * (route_m / SEPARATION_CORRELATION_M).max(1.0);
+    let p = SEPARATION_FALSE_ALARM / tests;
+    // erfc(z / √2) = p, decreasing in z: bisection.
+    let (mut lo, mut hi) = (0.0f64, 40.0f64);
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if erfc(mid / std::f64::consts::SQRT_2) > p {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    (0.5 * (lo + hi)).max(SEPARATION_WEAK)
+}
+
+/// The complementary error function, relative error below 1.2e-7 (Press et
+/// al., Numerical Recipes, 2nd ed., §6.2, the Chebyshev fit `erfcc`).
+fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let poly = -z * z - 1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let r = t * poly.exp();
+    if x >= 0.0 { r } else { 2.0 - r }
+}
+
 /// The run's separation quality: the share of the route (by chainage) where
 /// the two filters' positions disagree beyond 3 combined sigmas on some
-/// axis, and the worst such stretches.
+/// axis, the worst such stretches, and those flagged: whose peak passes the
+/// level an honest run of this length reaches once in a thousand
+/// ([`separation_flag_level`]).
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct SeparationQuality {
     /// Share of the travelled chainage with a position separation beyond 3σ.
@@ -2889,6 +2952,11 @@ pub struct SeparationQuality {
     pub max_normalized: f64,
     /// Up to five stretches beyond 3σ, worst first: (from m, to m, peak).
     pub worst_stretches: Vec<(f64, f64, f64)>,
+    /// The normalized separation that flags a stretch on this route.
+    pub flag_level_sigma: f64,
+    /// The stretches beyond 3σ whose peak reaches `flag_level_sigma`, worst
+    /// first (up to five): where the solution is weak.
+    pub flagged_stretches: Vec<(f64, f64, f64)>,
 }
 
 #[derive(Default)]
@@ -2928,6 +2996,14 @@ impl SeparationStats {
             self.stretches.push(o);
         }
         self.stretches.sort_by(|a, b| b.2.total_cmp(&a.2));
+        let level = separation_flag_level(self.total_m);
+        let mut flagged: Vec<_> = self
+            .stretches
+            .iter()
+            .copied()
+            .filter(|s| s.2 >= level)
+            .collect();
+        flagged.truncate(5);
         self.stretches.truncate(5);
         SeparationQuality {
             share_beyond_3_sigma: if self.total_m > 0.0 {
@@ -2937,6 +3013,8 @@ impl SeparationStats {
             },
             max_normalized: self.max,
             worst_stretches: self.stretches,
+            flag_level_sigma: level,
+            flagged_stretches: flagged,
         }
     }
 }
@@ -3053,6 +3131,46 @@ fn survey_path_name(_input: &Path, survey: &Survey) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn erfc_matches_tabulated_values() {
+        // Abramowitz & Stegun table 7.1 and the normal tail 2(1 − Φ(z)):
+        // the fit's relative error is below 1.2e-7, so 1e-6 can fail only
+        // on a wrong coefficient.
+        for (x, want) in [
+            (0.0, 1.0),
+            (0.5, 0.479_500_122_186_953_5),
+            (1.0, 0.157_299_207_050_285_1),
+            (2.0, 0.004_677_734_981_047_266),
+            (3.0, 2.209_049_699_858_544e-5),
+            (-1.0, 1.842_700_792_949_715),
+        ] {
+            assert!(
+                (erfc(x) - want).abs() <= 1e-6 * want,
+                "erfc({x}) = {}",
+                erfc(x)
+            );
+        }
+        // 2(1 − Φ(3)) = 0.0027 (the 3σ tail).
+        assert!((erfc(3.0 / std::f64::consts::SQRT_2) - 0.002_699_796).abs() < 1e-8);
+    }
+
+    #[test]
+    fn the_flag_level_gives_one_false_alarm_per_thousand_runs() {
+        // Over n independent N(0,1) samples, P(max |z| ≥ level) ≈ n erfc(level/√2)
+        // must be 1e-3; n = 3 axes × route km.
+        for (route_m, n) in [(20_000.0, 60.0), (114_000.0, 342.0), (300.0, 3.0)] {
+            let level = separation_flag_level(route_m);
+            let p = n * erfc(level / std::f64::consts::SQRT_2);
+            assert!((p - 1e-3).abs() < 1e-6, "{route_m} m: level {level}, p {p}");
+        }
+        // The figures the docs quote.
+        assert!((separation_flag_level(20_000.0) - 4.31).abs() < 0.005);
+        assert!((separation_flag_level(114_000.0) - 4.67).abs() < 0.01);
+        // A longer route needs a higher level; never below the 3σ line.
+        assert!(separation_flag_level(100_000.0) > separation_flag_level(10_000.0));
+        assert!(separation_flag_level(0.0) >= SEPARATION_WEAK);
+    }
 
     #[test]
     fn the_file_summary_and_the_scan_first_give_the_same_output() {

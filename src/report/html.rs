@@ -748,6 +748,26 @@ pub fn render(d: &ReportData) -> String {
         if let Some(s) = q.get("max_normalized").and_then(Value::as_f64) {
             row("largest normalized separation", format!("{s:.2} sigma"));
         }
+        if let (Some(level), Some(f)) = (
+            q.get("flag_level_sigma").and_then(Value::as_f64),
+            q.get("flagged_stretches").and_then(Value::as_array),
+        ) {
+            let list: Vec<String> = f
+                .iter()
+                .filter_map(|s| Some((s[0].as_f64()?, s[1].as_f64()?, s[2].as_f64()?)))
+                .map(|(a, b, p)| format!("{a:.0}–{b:.0} m ({p:.1} sigma)"))
+                .collect();
+            row(
+                &format!(
+                    "flagged stretches (peak ≥ {level:.2} sigma, once in a thousand honest runs of this length)"
+                ),
+                if list.is_empty() {
+                    "none".into()
+                } else {
+                    list.join("; ")
+                },
+            );
+        }
     }
     row(
         "worst stretches",
