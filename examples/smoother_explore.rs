@@ -20,7 +20,7 @@
 //! `TRACEB=<n>` prints the backward filter's errors, sigmas and sensor
 //! estimates every n truth epochs; `ODOTRACE=<t0>,<t1>` prints odometer
 //! innovations between those state times (s).
-use nalgebra::{SMatrix, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use pignav::earth::{Geodetic, enu_from};
 use pignav::filter::ekf::{Direction, Ekf, FilterConfig, Gate};
 use pignav::filter::model::{SensorClass, backward_initial_variances, initial_variances};
@@ -41,8 +41,6 @@ fn nav(t: &msg::NavState) -> NavState {
         att: UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z)),
     }
 }
-
-type Cov9 = SMatrix<f64, 9, 9>;
 
 /// Runs one filter pass over the run in its direction of time; calls `at_epoch`
 /// whenever the filter state reaches a truth epoch.
@@ -267,7 +265,8 @@ fn main() -> anyhow::Result<()> {
         FilterConfig::default(),
     )
     .unwrap();
-    let mut fsol: std::collections::BTreeMap<u64, (NavState, Cov9)> = Default::default();
+    type Side = (NavState, pignav::smooth::CovM, Vector3<f64>);
+    let mut fsol: std::collections::BTreeMap<u64, Side> = Default::default();
     let mut priors = Default::default();
     let rf = pass(
         &dir,
@@ -277,7 +276,10 @@ fn main() -> anyhow::Result<()> {
         &epochs,
         &mut priors,
         |e| {
-            fsol.insert(e.state.t_ns, (e.state, e.nav_covariance()));
+            fsol.insert(
+                e.state.t_ns,
+                (e.state, e.merge_covariance(), e.odometer_estimates()),
+            );
         },
     )?;
     // Backward: from the forward end state, "no prior information" on the navigation errors.
@@ -339,12 +341,18 @@ fn main() -> anyhow::Result<()> {
                     );
                 }
             }
-            let Some((f, pf)) = fsol.get(&e.state.t_ns) else {
+            let Some((f, pf, odo_f)) = fsol.get(&e.state.t_ns) else {
                 return;
             };
             let b = e.state;
-            let pbk = e.nav_covariance();
-            let Some((s, _)) = pignav::smooth::merge(f, pf, &b, &pbk) else {
+            let (pbk, odo_b) = (e.merge_covariance(), e.odometer_estimates());
+            let side = |state, odometer, cov| pignav::smooth::MergeInput {
+                state,
+                odometer,
+                cov,
+            };
+            let Some((s, _)) = pignav::smooth::merge(side(f, odo_f, pf), side(&b, &odo_b, &pbk))
+            else {
                 return;
             };
             merged.push((f.t_ns, *f, b, s));

@@ -238,6 +238,13 @@ fn roundtrip<const N: usize>(cases: u32) {
             let full = ud.covariance();
             let block: SMatrix<f64, 3, 3> = ud.leading_covariance::<3>();
             prop_assert_eq!(block, full.fixed_view::<3, 3>(0, 0).into_owned());
+            // A selected block (first, a middle and the last state) likewise.
+            let idx = [0, N / 2, N - 1];
+            let sel: SMatrix<f64, 3, 3> = ud.selected_covariance(&idx);
+            prop_assert_eq!(
+                sel,
+                SMatrix::<f64, 3, 3>::from_fn(|r, c| full[(idx[r], idx[c])])
+            );
             // H P Hᵀ from the factors, against the formed P (rounding only).
             if let Some((h, _, _)) = pr.meas.first() {
                 let h2 = SMatrix::<f64, 2, N>::from_rows(&[*h, h.map(|x| 0.5 * x + 0.1)]);

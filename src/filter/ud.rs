@@ -151,6 +151,24 @@ impl<const N: usize> UdCovariance<N> {
         p
     }
 
+    /// The K×K block of P of the states `idx` (ascending), exactly
+    /// symmetric, in O(K² N): P_ab = Σ_{j ≥ max(a, b)} u_aj d_j u_bj.
+    pub fn selected_covariance<const K: usize>(&self, idx: &[usize; K]) -> SMatrix<f64, K, K> {
+        let mut p = SMatrix::<f64, K, K>::zeros();
+        for r in 0..K {
+            for c in 0..=r {
+                let (a, b) = (idx[c], idx[r]);
+                let mut s = 0.0;
+                for j in a.max(b)..N {
+                    s += self.u[(a, j)] * self.d[j] * self.u[(b, j)];
+                }
+                p[(r, c)] = s;
+                p[(c, r)] = s;
+            }
+        }
+        p
+    }
+
     /// f = Uᵀ hᵀ: f_j = h_j + Σ_{i<j} u_ij h_i (U is unit upper
     /// triangular), summed over the non-zero h_i only: a measurement row
     /// touches a few states (the odometer's: velocity, attitude, scale and

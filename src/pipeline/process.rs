@@ -599,29 +599,31 @@ impl NavPoint {
     }
 }
 
-use crate::smooth::{Cov9, merge};
+use crate::smooth::{Cov9, CovM, MERGE_STATES, MergeInput, merge};
 
-/// Forward record: time bits, the point, and the upper triangle of the 9×9
-/// navigation-error covariance.
-const FWD: usize = 1 + POINT + 45;
+/// Upper triangle of the merge's covariance ([`CovM`]).
+const COV_M: usize = MERGE_STATES * (MERGE_STATES + 1) / 2;
+/// Forward record: time bits, the point, the upper triangle of the merged
+/// states' covariance, and the odometer error estimates.
+const FWD: usize = 1 + POINT + COV_M + 3;
 /// Merged record: time bits, then smoothed, forward and backward points.
 const MERGED: usize = 1 + 3 * POINT;
 
-fn cov_write(p: &Cov9, out: &mut [f64]) {
+fn cov_write(p: &CovM, out: &mut [f64]) {
     let mut k = 0;
-    for i in 0..9 {
-        for j in i..9 {
+    for i in 0..MERGE_STATES {
+        for j in i..MERGE_STATES {
             out[k] = p[(i, j)];
             k += 1;
         }
     }
 }
 
-fn cov_read(r: &[f64]) -> Cov9 {
-    let mut p = Cov9::zeros();
+fn cov_read(r: &[f64]) -> CovM {
+    let mut p = CovM::zeros();
     let mut k = 0;
-    for i in 0..9 {
-        for j in i..9 {
+    for i in 0..MERGE_STATES {
+        for j in i..MERGE_STATES {
             p[(i, j)] = r[k];
             p[(j, i)] = r[k];
             k += 1;
@@ -1116,14 +1118,21 @@ impl Runner {
         Ok(())
     }
 
-    fn point(&self) -> (NavPoint, Cov9) {
-        let p = self.ekf.nav_covariance();
+    /// The navigation point, the merged states' covariance and the
+    /// odometer error estimates.
+    fn point(&self) -> (NavPoint, CovM, Vector3<f64>) {
+        let pm = self.ekf.merge_covariance();
+        let p: Cov9 = pm.fixed_view::<9, 9>(0, 0).into_owned();
         let dist = if self.aiding == Aiding::None {
             self.ins_distance_m
         } else {
             self.ekf.distance_m
         };
-        (point_from(self.ekf.state, &p, dist), p)
+        (
+            point_from(self.ekf.state, &p, dist),
+            pm,
+            self.ekf.odometer_estimates(),
+        )
     }
 }
 
@@ -1176,11 +1185,12 @@ impl ForwardStage {
             return;
         }
         self.next_ns = (t / self.period_ns + 1) * self.period_ns;
-        let (pt, p) = r.point();
+        let (pt, p, odo) = r.point();
         let mut rec = [0.0; FWD];
         rec[0] = f64::from_bits(t);
         pt.write(&mut rec[1..1 + POINT]);
-        cov_write(&p, &mut rec[1 + POINT..]);
+        cov_write(&p, &mut rec[1 + POINT..1 + POINT + COV_M]);
+        rec[1 + POINT + COV_M..].copy_from_slice(odo.as_slice());
         outs.push(PassOut::Fwd(rec));
     }
 
@@ -1312,8 +1322,13 @@ impl BackwardStage {
                 break;
             }
             if tf == t {
-                let (bpt, pb) = runner.point();
-                outs.push(PassOut::ToMerge(ToMerge { fwd: rec, bpt, pb }));
+                let (bpt, pb, odo_b) = runner.point();
+                outs.push(PassOut::ToMerge(ToMerge {
+                    fwd: rec,
+                    bpt,
+                    pb,
+                    odo_b,
+                }));
             }
             self.next_fwd = self.forward.next_record()?;
         }
@@ -1321,11 +1336,13 @@ impl BackwardStage {
     }
 }
 
-/// A forward record and the backward point (and its covariance) at its time.
+/// A forward record and the backward point (its merged states' covariance
+/// and odometer estimates) at its time.
 struct ToMerge {
     fwd: [f64; FWD],
     bpt: NavPoint,
-    pb: Cov9,
+    pb: CovM,
+    odo_b: Vector3<f64>,
 }
 
 impl ToMerge {
@@ -1335,10 +1352,22 @@ impl ToMerge {
         let rec = &self.fwd;
         let tf = rec[0].to_bits();
         let f = NavPoint::read(tf, &rec[1..1 + POINT]);
-        let pf = cov_read(&rec[1 + POINT..]);
+        let pf = cov_read(&rec[1 + POINT..1 + POINT + COV_M]);
+        let odo_f = Vector3::from_column_slice(&rec[1 + POINT + COV_M..]);
         let mut m = [0.0; MERGED];
         m[0] = rec[0];
-        let smoothed = match merge(&f.state, &pf, &self.bpt.state, &self.pb) {
+        let smoothed = match merge(
+            MergeInput {
+                state: &f.state,
+                odometer: &odo_f,
+                cov: &pf,
+            },
+            MergeInput {
+                state: &self.bpt.state,
+                odometer: &self.odo_b,
+                cov: &self.pb,
+            },
+        ) {
             Some((s, ps)) => point_from(s, &ps, f.distance_m),
             None => f,
         };

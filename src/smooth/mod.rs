@@ -10,30 +10,59 @@ use crate::ins::NavState;
 /// Covariance of the navigation errors (δr ENU m, δv m/s, φ rad).
 pub type Cov9 = SMatrix<f64, 9, 9>;
 
+/// Error states the merge combines: the navigation errors (δr ENU m, δv m/s,
+/// φ rad), then the odometer's scale error and the two misalignments of its
+/// axis (δk, μ_y, μ_z rad; `filter::model` ODO_SCALE, ODO_MIS).
+pub const MERGE_STATES: usize = 12;
+/// Covariance of the [`MERGE_STATES`] merged error states.
+pub type CovM = SMatrix<f64, MERGE_STATES, MERGE_STATES>;
+
+/// One filter's solution as the merge takes it: the navigation state, the
+/// odometer error estimates (k̂, μ̂_y, μ̂_z) and the [`CovM`] of their errors.
+#[derive(Clone, Copy, Debug)]
+pub struct MergeInput<'a> {
+    pub state: &'a NavState,
+    pub odometer: &'a Vector3<f64>,
+    pub cov: &'a CovM,
+}
+
 /// Covariance-weighted merge of a forward and a backward solution (the
 /// two-filter smoother, Fraser & Potter 1969): K = P_f (P_f + P_b)⁻¹,
-/// x_s = x_f ⊕ K (x_b ⊖ x_f), P_s = P_f − K P_f. Attitude differences are
-/// rotation vectors in the model's phi-angle convention (no Euler angles, so
-/// pitch ±90° needs no special case).
-pub fn merge(f: &NavState, pf: &Cov9, b: &NavState, pb: &Cov9) -> Option<(NavState, Cov9)> {
-    let mut d = SVector::<f64, 9>::zeros();
+/// x_s = x_f ⊕ K (x_b ⊖ x_f), P_s = P_f − K P_f, over the navigation errors
+/// and the odometer's ([`MERGE_STATES`]); returns the smoothed navigation
+/// state and its 9×9 covariance. The odometer's states are in because each
+/// filter's along-track position error is mostly its scale error times the
+/// path since its last marker: merging them too lets the other filter's
+/// scale correct it (on the accuracy benchmark's 80 runs the 1000 m H80
+/// fell by a sixth against the navigation errors alone; BENCHMARKS.md).
+/// Attitude differences are rotation vectors in the model's phi-angle
+/// convention (no Euler angles, so pitch ±90° needs no special case).
+pub fn merge(f: MergeInput, b: MergeInput) -> Option<(NavState, Cov9)> {
+    let mut d = SVector::<f64, MERGE_STATES>::zeros();
+    // Navigation errors are estimate − truth, so x_b ⊖ x_f = δ_b − δ_f.
     d.fixed_rows_mut::<3>(0)
-        .copy_from(&enu_from(&f.pos, &b.pos));
+        .copy_from(&enu_from(&f.state.pos, &b.state.pos));
     d.fixed_rows_mut::<3>(3)
-        .copy_from(&(b.vel_enu_m_s - f.vel_enu_m_s));
+        .copy_from(&(b.state.vel_enu_m_s - f.state.vel_enu_m_s));
     // φ_b − φ_f = −log(C_b C_fᵀ) since C_est = (I − [φ×]) C_true.
     d.fixed_rows_mut::<3>(6)
-        .copy_from(&-(b.att * f.att.inverse()).scaled_axis());
-    let k = pf * (pf + pb).try_inverse()?;
+        .copy_from(&-(b.state.att * f.state.att.inverse()).scaled_axis());
+    // The odometer's errors are truth − estimate (the filter adds its
+    // estimate to them), so δ_b − δ_f = est_f − est_b.
+    d.fixed_rows_mut::<3>(9)
+        .copy_from(&(f.odometer - b.odometer));
+    let k = f.cov * (f.cov + b.cov).try_inverse()?;
     let kd = k * d;
-    let ps = pf - k * pf;
+    let ps = f.cov - k * f.cov;
+    let ps: Cov9 = ps.fixed_view::<9, 9>(0, 0).into_owned();
     let ps = 0.5 * (ps + ps.transpose());
+    let fs = f.state;
     Some((
         NavState {
-            t_ns: f.t_ns,
-            pos: geodetic_at_enu(&f.pos, &Vector3::new(kd[0], kd[1], kd[2])),
-            vel_enu_m_s: f.vel_enu_m_s + Vector3::new(kd[3], kd[4], kd[5]),
-            att: UnitQuaternion::from_scaled_axis(-Vector3::new(kd[6], kd[7], kd[8])) * f.att,
+            t_ns: fs.t_ns,
+            pos: geodetic_at_enu(&fs.pos, &Vector3::new(kd[0], kd[1], kd[2])),
+            vel_enu_m_s: fs.vel_enu_m_s + Vector3::new(kd[3], kd[4], kd[5]),
+            att: UnitQuaternion::from_scaled_axis(-Vector3::new(kd[6], kd[7], kd[8])) * fs.att,
         },
         ps,
     ))
@@ -175,6 +204,65 @@ mod tests {
         assert_eq!(solution_p80(0.1, 0.02, 2), 0.0);
     }
 
+    fn side<'a>(state: &'a NavState, odometer: &'a Vector3<f64>, cov: &'a CovM) -> MergeInput<'a> {
+        MergeInput {
+            state,
+            odometer,
+            cov,
+        }
+    }
+
+    #[test]
+    fn the_merge_is_the_information_weighted_mean_of_the_errors() {
+        // Two estimates of one truth with correlated error covariances over
+        // all twelve states (position tied to the odometer scale, as along
+        // track): the merge must equal the information-form combination
+        // δ_s = (P_f⁻¹ + P_b⁻¹)⁻¹ (P_f⁻¹ δ_f + P_b⁻¹ δ_b) in the navigation
+        // states, which also pins the odometer's sign convention (truth −
+        // estimate): with it reversed the east error below is 4 mm off, 400
+        // times the tolerance.
+        let truth = state(5.0, 0.0);
+        let k_true = Vector3::new(2e-3, 1e-3, -1e-3);
+        let spd = |seed: f64| {
+            let a = CovM::from_fn(|i, j| ((i * 7 + j * 3) as f64 * seed).sin());
+            a * a.transpose() * 0.01 + CovM::identity() * 1e-4
+        };
+        let (mut pf, pb) = (spd(0.37), spd(0.61));
+        // Forward: east error 0.5 m per 1e-3 of scale error (500 m of path).
+        pf[(0, 9)] = 0.5 * pf[(9, 9)].sqrt() * pf[(0, 0)].sqrt();
+        pf[(9, 0)] = pf[(0, 9)];
+        // Errors of metres, cm/s, milliradians and 1e-3 of scale.
+        let err = |i: usize, a: f64, b: f64| {
+            let x = a * i as f64 + b;
+            match i {
+                0..6 => 0.1 * x,
+                _ => 1e-3 * x,
+            }
+        };
+        let df = SVector::<f64, 12>::from_fn(|i, _| err(i, 1.0, -5.0));
+        let db = SVector::<f64, 12>::from_fn(|i, _| err(i, -0.7, 3.0));
+        let est = |d: &SVector<f64, 12>| {
+            let s = NavState {
+                pos: geodetic_at_enu(&truth.pos, &Vector3::new(d[0], d[1], d[2])),
+                vel_enu_m_s: truth.vel_enu_m_s + Vector3::new(d[3], d[4], d[5]),
+                att: UnitQuaternion::from_scaled_axis(-Vector3::new(d[6], d[7], d[8])) * truth.att,
+                ..truth
+            };
+            (s, k_true - Vector3::new(d[9], d[10], d[11]))
+        };
+        let ((sf, of), (sb, ob)) = (est(&df), est(&db));
+        let (s, ps) = merge(side(&sf, &of, &pf), side(&sb, &ob, &pb)).unwrap();
+        let (fi, bi) = (pf.try_inverse().unwrap(), pb.try_inverse().unwrap());
+        let p_s = (fi + bi).try_inverse().unwrap();
+        let ds = p_s * (fi * df + bi * db);
+        let got = enu_from(&truth.pos, &s.pos);
+        let want = Vector3::from(ds.fixed_rows::<3>(0));
+        // Attitude errors of ≤ 7 mrad make the rotation-vector algebra differ
+        // from the linear combination in the second order only (~1e-5 of it).
+        assert!((got - want).norm() < 1e-5, "{got:?} vs {want:?}");
+        assert!((ps - p_s.fixed_view::<9, 9>(0, 0)).norm() < 1e-9);
+    }
+
     fn state(pitch_deg: f64, east_m: f64) -> NavState {
         let o = Geodetic::from_deg(52.0, 48.0, 100.0);
         NavState {
@@ -197,8 +285,9 @@ mod tests {
         let mut b = state(90.0, 2.0);
         b.att =
             UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.2f64.to_radians(), 0.0)) * f.att;
-        let p = Cov9::identity() * 0.01;
-        let (s, ps) = merge(&f, &p, &b, &p).unwrap();
+        let p = CovM::identity() * 0.01;
+        let odo = Vector3::zeros();
+        let (s, ps) = merge(side(&f, &odo, &p), side(&b, &odo, &p)).unwrap();
         let d = enu_from(&f.pos, &s.pos);
         assert!((d.x - 1.0).abs() < 1e-6 && d.y.abs() < 1e-6, "{d:?}");
         let half = f.att.rotation_to(&s.att).angle().to_degrees();
@@ -212,11 +301,10 @@ mod tests {
     fn the_more_certain_solution_wins() {
         let f = state(10.0, 0.0);
         let b = state(10.0, 1.0);
+        let odo = Vector3::zeros();
         let (s, _) = merge(
-            &f,
-            &(Cov9::identity() * 1e-6),
-            &b,
-            &(Cov9::identity() * 1.0),
+            side(&f, &odo, &(CovM::identity() * 1e-6)),
+            side(&b, &odo, &(CovM::identity() * 1.0)),
         )
         .unwrap();
         assert!(enu_from(&f.pos, &s.pos).norm() < 1e-5);
