@@ -265,7 +265,7 @@ fn main() -> anyhow::Result<()> {
         FilterConfig::default(),
     )
     .unwrap();
-    type Side = (NavState, pignav::smooth::CovM, Vector3<f64>);
+    type Side = (NavState, pignav::smooth::CovM, f64);
     let mut fsol: std::collections::BTreeMap<u64, Side> = Default::default();
     let mut priors = Default::default();
     let rf = pass(
@@ -276,10 +276,7 @@ fn main() -> anyhow::Result<()> {
         &epochs,
         &mut priors,
         |e| {
-            fsol.insert(
-                e.state.t_ns,
-                (e.state, e.merge_covariance(), e.odometer_estimates()),
-            );
+            fsol.insert(e.state.t_ns, (e.state, e.merge_covariance(), e.odo_scale));
         },
     )?;
     // Backward: from the forward end state, "no prior information" on the navigation errors.
@@ -345,13 +342,14 @@ fn main() -> anyhow::Result<()> {
                 return;
             };
             let b = e.state;
-            let (pbk, odo_b) = (e.merge_covariance(), e.odometer_estimates());
-            let side = |state, odometer, cov| pignav::smooth::MergeInput {
+            let pbk = e.merge_covariance();
+            let side = |state, odo_scale, cov| pignav::smooth::MergeInput {
                 state,
-                odometer,
+                odo_scale,
                 cov,
             };
-            let Some((s, _)) = pignav::smooth::merge(side(f, odo_f, pf), side(&b, &odo_b, &pbk))
+            let Some((s, _)) =
+                pignav::smooth::merge(side(f, *odo_f, pf), side(&b, e.odo_scale, &pbk))
             else {
                 return;
             };

@@ -1310,17 +1310,11 @@ impl Ekf {
 
     /// Covariance of the error states the forward–backward merge combines
     /// (`smooth::MERGE_STATES`): the navigation errors, then the odometer's
-    /// scale and misalignment.
+    /// scale error.
     pub fn merge_covariance(&self) -> crate::smooth::CovM {
-        const IDX: [usize; crate::smooth::MERGE_STATES] =
-            [0, 1, 2, 3, 4, 5, 6, 7, 8, ODO_SCALE, ODO_MIS, ODO_MIS + 1];
-        const { assert!(ATT + 3 == 9 && ODO_MIS == ODO_SCALE + 1) };
+        const IDX: [usize; crate::smooth::MERGE_STATES] = [0, 1, 2, 3, 4, 5, 6, 7, 8, ODO_SCALE];
+        const { assert!(ATT + 3 == 9) };
         on_cov!(&self.p, p => p.selected_covariance(&IDX))
-    }
-
-    /// The odometer error estimates (k̂, μ̂_y, μ̂_z) in the merge's order.
-    pub fn odometer_estimates(&self) -> Vector3<f64> {
-        Vector3::new(self.odo_scale, self.odo_mis_rad.0, self.odo_mis_rad.1)
     }
 
     /// 1σ position (E, N, U, m) and attitude (about E, N, U, rad) uncertainty.

@@ -604,8 +604,8 @@ use crate::smooth::{Cov9, CovM, MERGE_STATES, MergeInput, merge};
 /// Upper triangle of the merge's covariance ([`CovM`]).
 const COV_M: usize = MERGE_STATES * (MERGE_STATES + 1) / 2;
 /// Forward record: time bits, the point, the upper triangle of the merged
-/// states' covariance, and the odometer error estimates.
-const FWD: usize = 1 + POINT + COV_M + 3;
+/// states' covariance, and the odometer scale error estimate.
+const FWD: usize = 1 + POINT + COV_M + 1;
 /// Merged record: time bits, then smoothed, forward and backward points.
 const MERGED: usize = 1 + 3 * POINT;
 
@@ -1119,8 +1119,8 @@ impl Runner {
     }
 
     /// The navigation point, the merged states' covariance and the
-    /// odometer error estimates.
-    fn point(&self) -> (NavPoint, CovM, Vector3<f64>) {
+    /// odometer scale error estimate.
+    fn point(&self) -> (NavPoint, CovM, f64) {
         let pm = self.ekf.merge_covariance();
         let p: Cov9 = pm.fixed_view::<9, 9>(0, 0).into_owned();
         let dist = if self.aiding == Aiding::None {
@@ -1128,11 +1128,7 @@ impl Runner {
         } else {
             self.ekf.distance_m
         };
-        (
-            point_from(self.ekf.state, &p, dist),
-            pm,
-            self.ekf.odometer_estimates(),
-        )
+        (point_from(self.ekf.state, &p, dist), pm, self.ekf.odo_scale)
     }
 }
 
@@ -1190,7 +1186,7 @@ impl ForwardStage {
         rec[0] = f64::from_bits(t);
         pt.write(&mut rec[1..1 + POINT]);
         cov_write(&p, &mut rec[1 + POINT..1 + POINT + COV_M]);
-        rec[1 + POINT + COV_M..].copy_from_slice(odo.as_slice());
+        rec[1 + POINT + COV_M] = odo;
         outs.push(PassOut::Fwd(rec));
     }
 
@@ -1337,12 +1333,12 @@ impl BackwardStage {
 }
 
 /// A forward record and the backward point (its merged states' covariance
-/// and odometer estimates) at its time.
+/// and odometer scale estimate) at its time.
 struct ToMerge {
     fwd: [f64; FWD],
     bpt: NavPoint,
     pb: CovM,
-    odo_b: Vector3<f64>,
+    odo_b: f64,
 }
 
 impl ToMerge {
@@ -1353,18 +1349,18 @@ impl ToMerge {
         let tf = rec[0].to_bits();
         let f = NavPoint::read(tf, &rec[1..1 + POINT]);
         let pf = cov_read(&rec[1 + POINT..1 + POINT + COV_M]);
-        let odo_f = Vector3::from_column_slice(&rec[1 + POINT + COV_M..]);
+        let odo_f = rec[1 + POINT + COV_M];
         let mut m = [0.0; MERGED];
         m[0] = rec[0];
         let smoothed = match merge(
             MergeInput {
                 state: &f.state,
-                odometer: &odo_f,
+                odo_scale: odo_f,
                 cov: &pf,
             },
             MergeInput {
                 state: &self.bpt.state,
-                odometer: &self.odo_b,
+                odo_scale: self.odo_b,
                 cov: &self.pb,
             },
         ) {

@@ -11,30 +11,33 @@ use crate::ins::NavState;
 pub type Cov9 = SMatrix<f64, 9, 9>;
 
 /// Error states the merge combines: the navigation errors (δr ENU m, δv m/s,
-/// φ rad), then the odometer's scale error and the two misalignments of its
-/// axis (δk, μ_y, μ_z rad; `filter::model` ODO_SCALE, ODO_MIS).
-pub const MERGE_STATES: usize = 12;
+/// φ rad), then the odometer's scale error δk (`filter::model::ODO_SCALE`).
+pub const MERGE_STATES: usize = 10;
 /// Covariance of the [`MERGE_STATES`] merged error states.
 pub type CovM = SMatrix<f64, MERGE_STATES, MERGE_STATES>;
 
 /// One filter's solution as the merge takes it: the navigation state, the
-/// odometer error estimates (k̂, μ̂_y, μ̂_z) and the [`CovM`] of their errors.
+/// odometer scale error estimate k̂ and the [`CovM`] of their errors.
 #[derive(Clone, Copy, Debug)]
 pub struct MergeInput<'a> {
     pub state: &'a NavState,
-    pub odometer: &'a Vector3<f64>,
+    pub odo_scale: f64,
     pub cov: &'a CovM,
 }
 
 /// Covariance-weighted merge of a forward and a backward solution (the
 /// two-filter smoother, Fraser & Potter 1969): K = P_f (P_f + P_b)⁻¹,
 /// x_s = x_f ⊕ K (x_b ⊖ x_f), P_s = P_f − K P_f, over the navigation errors
-/// and the odometer's ([`MERGE_STATES`]); returns the smoothed navigation
-/// state and its 9×9 covariance. The odometer's states are in because each
+/// and the odometer's scale error ([`MERGE_STATES`]); returns the smoothed
+/// navigation state and its 9×9 covariance. The scale is in because each
 /// filter's along-track position error is mostly its scale error times the
-/// path since its last marker: merging them too lets the other filter's
-/// scale correct it (on the accuracy benchmark's 80 runs the 1000 m H80
-/// fell by a sixth against the navigation errors alone; BENCHMARKS.md).
+/// path since its last marker: merged too, the other filter's scale corrects
+/// it (the accuracy benchmark's H80 6-26 % lower at 500-6000 m than with the
+/// navigation errors alone; BENCHMARKS.md, session 14). The odometer axis
+/// misalignments are left out: merged as well, they lowered H80 a little
+/// more but gave one run a vertical tail (V95/V80 3.0), their weakly
+/// observed prior being counted by both filters. The scale's prior (0.3 %,
+/// also in both) is negligible: the markers resolve the scale to ~1e-4.
 /// Attitude differences are rotation vectors in the model's phi-angle
 /// convention (no Euler angles, so pitch ±90° needs no special case).
 pub fn merge(f: MergeInput, b: MergeInput) -> Option<(NavState, Cov9)> {
@@ -47,10 +50,9 @@ pub fn merge(f: MergeInput, b: MergeInput) -> Option<(NavState, Cov9)> {
     // φ_b − φ_f = −log(C_b C_fᵀ) since C_est = (I − [φ×]) C_true.
     d.fixed_rows_mut::<3>(6)
         .copy_from(&-(b.state.att * f.state.att.inverse()).scaled_axis());
-    // The odometer's errors are truth − estimate (the filter adds its
-    // estimate to them), so δ_b − δ_f = est_f − est_b.
-    d.fixed_rows_mut::<3>(9)
-        .copy_from(&(f.odometer - b.odometer));
+    // The odometer's error is truth − estimate (the filter adds its
+    // estimate to it), so δ_b − δ_f = est_f − est_b.
+    d[9] = f.odo_scale - b.odo_scale;
     let k = f.cov * (f.cov + b.cov).try_inverse()?;
     let kd = k * d;
     let ps = f.cov - k * f.cov;
@@ -204,10 +206,10 @@ mod tests {
         assert_eq!(solution_p80(0.1, 0.02, 2), 0.0);
     }
 
-    fn side<'a>(state: &'a NavState, odometer: &'a Vector3<f64>, cov: &'a CovM) -> MergeInput<'a> {
+    fn side<'a>(state: &'a NavState, odo_scale: f64, cov: &'a CovM) -> MergeInput<'a> {
         MergeInput {
             state,
-            odometer,
+            odo_scale,
             cov,
         }
     }
@@ -215,14 +217,14 @@ mod tests {
     #[test]
     fn the_merge_is_the_information_weighted_mean_of_the_errors() {
         // Two estimates of one truth with correlated error covariances over
-        // all twelve states (position tied to the odometer scale, as along
+        // all ten states (position tied to the odometer scale, as along
         // track): the merge must equal the information-form combination
         // δ_s = (P_f⁻¹ + P_b⁻¹)⁻¹ (P_f⁻¹ δ_f + P_b⁻¹ δ_b) in the navigation
         // states, which also pins the odometer's sign convention (truth −
-        // estimate): with it reversed the east error below is 4 mm off, 400
+        // estimate): with it reversed the east error below is 0.6 mm off, 60
         // times the tolerance.
         let truth = state(5.0, 0.0);
-        let k_true = Vector3::new(2e-3, 1e-3, -1e-3);
+        let k_true = 2e-3;
         let spd = |seed: f64| {
             let a = CovM::from_fn(|i, j| ((i * 7 + j * 3) as f64 * seed).sin());
             a * a.transpose() * 0.01 + CovM::identity() * 1e-4
@@ -231,27 +233,28 @@ mod tests {
         // Forward: east error 0.5 m per 1e-3 of scale error (500 m of path).
         pf[(0, 9)] = 0.5 * pf[(9, 9)].sqrt() * pf[(0, 0)].sqrt();
         pf[(9, 0)] = pf[(0, 9)];
-        // Errors of metres, cm/s, milliradians and 1e-3 of scale.
+        // Errors of decimetres, dm/s, milliradians and 1 % of scale.
         let err = |i: usize, a: f64, b: f64| {
             let x = a * i as f64 + b;
             match i {
                 0..6 => 0.1 * x,
-                _ => 1e-3 * x,
+                6..9 => 1e-3 * x,
+                _ => 1e-2 * x,
             }
         };
-        let df = SVector::<f64, 12>::from_fn(|i, _| err(i, 1.0, -5.0));
-        let db = SVector::<f64, 12>::from_fn(|i, _| err(i, -0.7, 3.0));
-        let est = |d: &SVector<f64, 12>| {
+        let df = SVector::<f64, 10>::from_fn(|i, _| err(i, 1.0, -5.0));
+        let db = SVector::<f64, 10>::from_fn(|i, _| err(i, -0.7, 3.0));
+        let est = |d: &SVector<f64, 10>| {
             let s = NavState {
                 pos: geodetic_at_enu(&truth.pos, &Vector3::new(d[0], d[1], d[2])),
                 vel_enu_m_s: truth.vel_enu_m_s + Vector3::new(d[3], d[4], d[5]),
                 att: UnitQuaternion::from_scaled_axis(-Vector3::new(d[6], d[7], d[8])) * truth.att,
                 ..truth
             };
-            (s, k_true - Vector3::new(d[9], d[10], d[11]))
+            (s, k_true - d[9])
         };
         let ((sf, of), (sb, ob)) = (est(&df), est(&db));
-        let (s, ps) = merge(side(&sf, &of, &pf), side(&sb, &ob, &pb)).unwrap();
+        let (s, ps) = merge(side(&sf, of, &pf), side(&sb, ob, &pb)).unwrap();
         let (fi, bi) = (pf.try_inverse().unwrap(), pb.try_inverse().unwrap());
         let p_s = (fi + bi).try_inverse().unwrap();
         let ds = p_s * (fi * df + bi * db);
@@ -286,8 +289,7 @@ mod tests {
         b.att =
             UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.2f64.to_radians(), 0.0)) * f.att;
         let p = CovM::identity() * 0.01;
-        let odo = Vector3::zeros();
-        let (s, ps) = merge(side(&f, &odo, &p), side(&b, &odo, &p)).unwrap();
+        let (s, ps) = merge(side(&f, 0.0, &p), side(&b, 0.0, &p)).unwrap();
         let d = enu_from(&f.pos, &s.pos);
         assert!((d.x - 1.0).abs() < 1e-6 && d.y.abs() < 1e-6, "{d:?}");
         let half = f.att.rotation_to(&s.att).angle().to_degrees();
@@ -301,10 +303,9 @@ mod tests {
     fn the_more_certain_solution_wins() {
         let f = state(10.0, 0.0);
         let b = state(10.0, 1.0);
-        let odo = Vector3::zeros();
         let (s, _) = merge(
-            side(&f, &odo, &(CovM::identity() * 1e-6)),
-            side(&b, &odo, &(CovM::identity() * 1.0)),
+            side(&f, 0.0, &(CovM::identity() * 1e-6)),
+            side(&b, 0.0, &(CovM::identity() * 1.0)),
         )
         .unwrap();
         assert!(enu_from(&f.pos, &s.pos).norm() < 1e-5);
