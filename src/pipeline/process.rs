@@ -2912,7 +2912,7 @@ fn separation(f: &NavPoint, b: &NavPoint, distance_m: f64) -> msg::Separation {
 const SEPARATION_WEAK: f64 = 3.0;
 
 /// Chainage over which the normalized separation decorrelates, m: the lag of
-/// its autocorrelation's fall to 1/e is 1.2 / 1.4 / 2.0 km (E / N / U) over
+/// its autocorrelation's fall to 1/e is 1.25 / 1.4 / 2.0 km (E / N / U) over
 /// the 80 runs of the accuracy benchmark (BENCHMARKS.md, quality section);
 /// the shortest, rounded down, counts the most independent samples and so
 /// gives the highest flag level (the fewest false alarms).
@@ -2927,10 +2927,10 @@ const SEPARATION_FALSE_ALARM: f64 = 1e-3;
 /// `route_m`: the two-sided normal level exceeded with probability
 /// [`SEPARATION_FALSE_ALARM`] over the run, Bonferroni over its independent
 /// samples (3 axes × route / [`SEPARATION_CORRELATION_M`], at least 3), never
-/// below [`SEPARATION_WEAK`]. A fixed 3σ line is crossed somewhere on a 20 km
-/// run with honest sigmas about one time in twelve (0.27 % per axis and
-/// sample, 60 samples: one run in seven); this level keeps the false alarms of a long run as
-/// rare as of a short one (20 km: 4.31σ, 114 km: 4.67σ).
+/// below [`SEPARATION_WEAK`]. A fixed 3σ line is crossed somewhere on about
+/// one honest 20 km run in seven (0.27 % per axis and sample, 60 samples);
+/// this level keeps the false alarms of a long run as rare as of a short one
+/// (20 km: 4.31σ, 114 km: 4.67σ).
 pub fn separation_flag_level(route_m: f64) -> f64 {
     let tests = 3.0 * (route_m / SEPARATION_CORRELATION_M).max(1.0);
     let p = SEPARATION_FALSE_ALARM / tests;

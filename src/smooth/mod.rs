@@ -230,7 +230,8 @@ mod tests {
             a * a.transpose() * 0.01 + CovM::identity() * 1e-4
         };
         let (mut pf, pb) = (spd(0.37), spd(0.61));
-        // Forward: east error 0.5 m per 1e-3 of scale error (500 m of path).
+        // Forward: its east error correlated with its scale error (ρ = 0.5),
+        // as along track.
         pf[(0, 9)] = 0.5 * pf[(9, 9)].sqrt() * pf[(0, 0)].sqrt();
         pf[(9, 0)] = pf[(0, 9)];
         // Errors of decimetres, dm/s, milliradians and 1 % of scale.
