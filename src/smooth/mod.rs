@@ -141,7 +141,9 @@ impl ResidualNoise {
 
 /// Leave-one-out residual of `fix` (noise covariance `r`, ENU m²) against the
 /// forward prediction (`x_f`, `p_f`) and the backward one (`x_b`, `p_b`),
-/// merged as in [`merge`]: e = e_f + P_f (P_f + P_b)⁻¹ (e_b − e_f),
+/// merged over the position alone (not over the ten states of [`merge`], so
+/// it leaves out what the velocity, attitude and odometer-scale correlations
+/// add to the smoothed position): e = e_f + P_f (P_f + P_b)⁻¹ (e_b − e_f),
 /// P = P_f − P_f (P_f + P_b)⁻¹ P_f, NIS = eᵀ (P + R)⁻¹ e.
 pub fn leave_one_out(
     fix: &Geodetic,
