@@ -320,6 +320,15 @@ enum Command {
 }
 
 /// A length option: a finite number of metres above zero.
+/// Separation stretches (from m, to m, peak) for the closing lines:
+/// "a-b m (p sigma), …".
+fn stretch_list(s: &[(f64, f64, f64)]) -> String {
+    s.iter()
+        .map(|(a, b, n)| format!("{a:.0}-{b:.0} m ({n:.1} sigma)"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 fn positive_m(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
@@ -465,25 +474,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     if q.worst_stretches.is_empty() {
                         String::new()
                     } else {
-                        format!(
-                            "; worst stretches: {}",
-                            q.worst_stretches
-                                .iter()
-                                .map(|(a, b, n)| format!("{a:.0}-{b:.0} m ({n:.1} sigma)"))
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        )
+                        format!("; worst stretches: {}", stretch_list(&q.worst_stretches))
                     }
                 );
                 eprintln!(
                     "process: {} separation stretch(es) flagged (peak at or beyond {:.2} sigma, the level a run of this length with honest sigmas reaches once in a thousand){}",
                     q.flagged_stretches.len(),
                     q.flag_level_sigma,
-                    q.flagged_stretches
-                        .iter()
-                        .map(|(a, b, n)| format!(" {a:.0}-{b:.0} m ({n:.1} sigma)"))
-                        .collect::<Vec<_>>()
-                        .join(",")
+                    if q.flagged_stretches.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" {}", stretch_list(&q.flagged_stretches))
+                    }
                 );
             }
             if stats {

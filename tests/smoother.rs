@@ -457,20 +457,20 @@ fn an_ungated_blunder_stands_out_at_its_chainage() {
     assert_eq!(meta["marker_gate"], "off");
     // The separation is beyond 3 sigma somewhere within 100 m of the blunder.
     let q: serde_json::Value = serde_json::from_str(&meta["quality"]).unwrap();
-    let near = q["worst_stretches"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .any(|s| s[0].as_f64().unwrap() <= d + 100.0 && s[1].as_f64().unwrap() >= d - 100.0);
-    assert!(near, "no separation stretch near {d:.0} m: {q}");
-    // And it is flagged: its peak passes the route's once-in-a-thousand level.
-    let flagged_near = q["flagged_stretches"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .any(|s| s[0].as_f64().unwrap() <= d + 100.0 && s[1].as_f64().unwrap() >= d - 100.0);
+    let near = |key: &str| {
+        q[key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|s| s[0].as_f64().unwrap() <= d + 100.0 && s[1].as_f64().unwrap() >= d - 100.0)
+    };
     assert!(
-        flagged_near,
+        near("worst_stretches"),
+        "no separation stretch near {d:.0} m: {q}"
+    );
+    // And it is flagged: its peak passes the route's once-in-a-thousand level.
+    assert!(
+        near("flagged_stretches"),
         "the stretch near {d:.0} m is not flagged: {q}"
     );
 

@@ -38,13 +38,13 @@ pub struct ReportSummary {
     pub events: u64,
 }
 
-/// Worst stretches of the `quality` JSON: `worst_stretches` as arrays
-/// `[from_m, to_m, peak]` (the form `process` writes) or objects with
-/// `from_m`/`to_m`/`peak` (or `start_m`/`end_m`).
-fn worst_stretches(quality: &Value) -> Vec<(f64, f64, f64)> {
+/// Stretches of the `quality` JSON under `key` (`worst_stretches`,
+/// `flagged_stretches`): arrays `[from_m, to_m, peak]` (the form `process`
+/// writes) or objects with `from_m`/`to_m`/`peak` (or `start_m`/`end_m`).
+fn stretches(quality: &Value, key: &str) -> Vec<(f64, f64, f64)> {
     let num =
         |v: &Value, keys: &[&str]| keys.iter().find_map(|k| v.get(*k).and_then(Value::as_f64));
-    quality["worst_stretches"]
+    quality[key]
         .as_array()
         .into_iter()
         .flatten()
@@ -101,7 +101,14 @@ pub fn report(input: &Path, output: &Path, force: bool) -> Result<ReportSummary>
             .unwrap_or_default(),
         separation: has("/nav/separation"),
         innovations: has("/nav/innovations"),
-        worst_stretches: quality.as_ref().map(worst_stretches).unwrap_or_default(),
+        worst_stretches: quality
+            .as_ref()
+            .map(|q| stretches(q, "worst_stretches"))
+            .unwrap_or_default(),
+        flagged_stretches: quality
+            .as_ref()
+            .map(|q| stretches(q, "flagged_stretches"))
+            .unwrap_or_default(),
         outer_diameter_m: d_m,
         crossval: has("/nav/crossval").then(Vec::new),
         processing,
@@ -262,10 +269,10 @@ mod tests {
         )
         .unwrap();
         assert_eq!(
-            worst_stretches(&q),
+            stretches(&q, "worst_stretches"),
             vec![(100.0, 250.5, 7.2), (1.0, 2.0, 3.5)]
         );
-        assert!(worst_stretches(&Value::Null).is_empty());
+        assert!(stretches(&Value::Null, "worst_stretches").is_empty());
     }
 
     /// The report's bends are `centreline::bends` (export's two passes)

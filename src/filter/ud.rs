@@ -137,18 +137,7 @@ impl<const N: usize> UdCovariance<N> {
     /// in O(K² N) without forming P: P_ik = Σ_{j ≥ k} u_ij d_j u_kj, i ≤ k < K.
     pub fn leading_covariance<const K: usize>(&self) -> SMatrix<f64, K, K> {
         const { assert!(K <= N, "the block is larger than the state") };
-        let mut p = SMatrix::<f64, K, K>::zeros();
-        for k in 0..K {
-            for i in 0..=k {
-                let mut s = 0.0;
-                for j in k..N {
-                    s += self.u[(i, j)] * self.d[j] * self.u[(k, j)];
-                }
-                p[(i, k)] = s;
-                p[(k, i)] = s;
-            }
-        }
-        p
+        self.selected_covariance(&std::array::from_fn(|i| i))
     }
 
     /// The K×K block of P of the states `idx` (ascending), exactly

@@ -63,6 +63,8 @@ pub struct ReportData {
     pub innovation_ratio: BTreeMap<(String, String), Spans>,
     /// Worst stretches from the quality summary: (from m, to m, peak).
     pub worst_stretches: Vec<(f64, f64, f64)>,
+    /// The quality summary's flagged stretches, the same form.
+    pub flagged_stretches: Vec<(f64, f64, f64)>,
     pub markers: Vec<MarkerRow>,
     /// `/nav/crossval` (None: not recorded).
     pub crossval: Option<Vec<MarkerRow>>,
@@ -672,6 +674,17 @@ pub const SECTIONS: [(&str, &str); 14] = [
     ("processing", "Processing record"),
 ];
 
+/// Stretches (from m, to m, peak) as "a–b m (p sigma); …", or "none".
+fn stretch_list(s: &[(f64, f64, f64)]) -> String {
+    if s.is_empty() {
+        return "none".into();
+    }
+    s.iter()
+        .map(|(a, b, p)| format!("{a:.0}–{b:.0} m ({p:.1} sigma)"))
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 /// The whole report as HTML.
 pub fn render(d: &ReportData) -> String {
     let bands: Vec<(f64, f64, String)> = d
@@ -748,39 +761,16 @@ pub fn render(d: &ReportData) -> String {
         if let Some(s) = q.get("max_normalized").and_then(Value::as_f64) {
             row("largest normalized separation", format!("{s:.2} sigma"));
         }
-        if let (Some(level), Some(f)) = (
-            q.get("flag_level_sigma").and_then(Value::as_f64),
-            q.get("flagged_stretches").and_then(Value::as_array),
-        ) {
-            let list: Vec<String> = f
-                .iter()
-                .filter_map(|s| Some((s[0].as_f64()?, s[1].as_f64()?, s[2].as_f64()?)))
-                .map(|(a, b, p)| format!("{a:.0}–{b:.0} m ({p:.1} sigma)"))
-                .collect();
+        if let Some(level) = q.get("flag_level_sigma").and_then(Value::as_f64) {
             row(
                 &format!(
                     "flagged stretches (peak ≥ {level:.2} sigma, once in a thousand honest runs of this length)"
                 ),
-                if list.is_empty() {
-                    "none".into()
-                } else {
-                    list.join("; ")
-                },
+                stretch_list(&d.flagged_stretches),
             );
         }
     }
-    row(
-        "worst stretches",
-        if d.worst_stretches.is_empty() {
-            "none".into()
-        } else {
-            d.worst_stretches
-                .iter()
-                .map(|(a, b, p)| format!("{a:.0}–{b:.0} m ({p:.1} sigma)"))
-                .collect::<Vec<_>>()
-                .join("; ")
-        },
-    );
+    row("worst stretches", stretch_list(&d.worst_stretches));
     row("bends", d.bends.len().to_string());
     row("events", d.events_total.to_string());
     o.push_str("</table>");
