@@ -50,7 +50,7 @@ fn pass(
     ekf: &mut Ekf,
     range: (u64, u64),
     epochs: &std::collections::BTreeSet<u64>,
-    priors: &mut std::collections::BTreeMap<String, (Geodetic, nalgebra::Matrix3<f64>)>,
+    priors: &mut std::collections::BTreeMap<String, (NavState, f64, pignav::smooth::CovM)>,
     mut at_epoch: impl FnMut(&Ekf),
 ) -> anyhow::Result<usize> {
     let order = match ekf.direction {
@@ -138,11 +138,22 @@ fn pass(
                     ),
                     speed * 0.05,
                 );
-                let prior = (ekf.state.pos, ekf.position_covariance()?);
+                let cov = ekf.stepped_merge_covariance()?;
+                let prior = (ekf.state, ekf.odo_scale, cov);
                 // Backward: the leave-one-out gate against the forward prior (as in process).
                 let gate = match priors.get(&p.marker_id) {
-                    Some((xf, pf)) if ekf.direction == Direction::Backward => {
-                        match pignav::smooth::leave_one_out(&fix, &r, xf, pf, &prior.0, &prior.1) {
+                    Some((xf, kf, pf)) if ekf.direction == Direction::Backward => {
+                        let side = |state, odo_scale, cov| pignav::smooth::MergeInput {
+                            state,
+                            odo_scale,
+                            cov,
+                        };
+                        match pignav::smooth::leave_one_out(
+                            &fix,
+                            &r,
+                            side(xf, *kf, pf),
+                            side(&prior.0, prior.1, &prior.2),
+                        ) {
                             Some(l) => Gate::Decided(l.nis <= ekf.config().gate_chi2_3dof),
                             None => ekf.marker_gate(),
                         }

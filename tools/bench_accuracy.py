@@ -46,7 +46,9 @@ import concurrent.futures
 import dataclasses
 import datetime
 import json
+import math
 import os
+import random
 import shlex
 import shutil
 import statistics
@@ -448,6 +450,10 @@ class SpacingSummary:
     # estimate of the solution's own error): H and V.
     loo_solution_h: list[float] = dataclasses.field(default_factory=list)
     loo_solution_v: list[float] = dataclasses.field(default_factory=list)
+    # Every seed's leave-one-out markers (evaluate's crossval.per_marker), for
+    # the pooled estimate.
+    loo_points: list[dict] = dataclasses.field(default_factory=list)
+    loo_points_per_seed: list[list[dict]] = dataclasses.field(default_factory=list)
     all_h80: list[float] = dataclasses.field(default_factory=list)
     all_h95: list[float] = dataclasses.field(default_factory=list)
     all_v80: list[float] = dataclasses.field(default_factory=list)
@@ -485,6 +491,8 @@ def summarize(spacing_m: float, results: list[CaseResult]) -> SpacingSummary:
             if cv.get("solution_h80_m") is not None:
                 s.loo_solution_h.append(ratio(cv["solution_h80_m"], cv["true_error_h80_m"]))
                 s.loo_solution_v.append(ratio(cv["solution_v80_m"], cv["true_error_v80_m"]))
+            s.loo_points += cv.get("per_marker", [])
+            s.loo_points_per_seed.append(cv.get("per_marker", []))
         if e["within_80_bound"] is not None:
             s.inside_h.append(100 * e["within_80_bound"]["horizontal"])
             s.inside_v.append(100 * e["within_80_bound"]["vertical"])
@@ -526,6 +534,67 @@ def pooled(values: list[float], weights: list[float]) -> float:
     return sum(v * n for v, n in zip(values, weights)) / w if w > 0 else float("nan")
 
 
+def p80(values: list[float]) -> float:
+    """Nearest-rank 80 % level, as evaluate's `Percentiles` (NaN when empty)."""
+    if not values:
+        return float("nan")
+    v = sorted(values)
+    return v[min(max(math.ceil(0.8 * len(v)), 1), len(v)) - 1]
+
+
+def pooled_loo(points: list[dict]) -> tuple[float, float] | None:
+    """Estimate / true 80 % level, H and V, over the pooled markers of all seeds:
+    `smooth::solution_p80` on the pooled residuals (e80² = r80² − k·E|s|², k =
+    −ln 0.2 in 2-D, 1.2816² in 1-D) against the pooled true errors. One seed's
+    few dozen markers make its estimate noisy (the survey noise dominates the
+    residual at short spacings and the subtraction amplifies the quantile's
+    sampling error), so the statistical agreement is judged on the pool."""
+    pts = [q for q in points if q.get("noise_var_h_m2") is not None]
+    if not pts:
+        return None
+    out = []
+    for axis, k in (("h", -math.log(0.2)), ("v", 1.2816 ** 2)):
+        r80 = p80([q[f"residual_{axis}_m"] for q in pts])
+        noise = statistics.fmean(q[f"noise_var_{axis}_m2"] for q in pts)
+        est = math.sqrt(max(r80 ** 2 - k * noise, 0.0))
+        out.append(ratio(est, p80([q[f"true_error_{axis}_m"] for q in pts])))
+    return out[0], out[1]
+
+
+def pooled_loo_interval(per_seed: list[list[dict]], draws: int = 400) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """10-90 % interval of `pooled_loo` over bootstrap resamples of the seeds
+    (whole seeds, since one run's markers share its filters' errors); a fixed
+    generator seed keeps the table deterministic."""
+    if len(per_seed) < 2:
+        return None
+    rng = random.Random(0)
+    hs, vs = [], []
+    for _ in range(draws):
+        pick = [q for _ in per_seed for q in per_seed[rng.randrange(len(per_seed))]]
+        r = pooled_loo(pick)
+        if r is not None:
+            hs.append(r[0])
+            vs.append(r[1])
+    if not hs:
+        return None
+    q = lambda v, p: sorted(v)[min(int(p * len(v)), len(v) - 1)]
+    return (q(hs, 0.1), q(hs, 0.9)), (q(vs, 0.1), q(vs, 0.9))
+
+
+def pooled_loo_cell(s: SpacingSummary) -> str:
+    """'; pooled (N markers) H / V (bootstrap 10-90 % H lo-hi / V lo-hi)' or ''."""
+    pl = pooled_loo(s.loo_points)
+    if pl is None:
+        return ""
+    cell = f"; pooled ({len(s.loo_points)} markers) {fmt_ratio(pl[0])} / {fmt_ratio(pl[1])}"
+    iv = pooled_loo_interval(s.loo_points_per_seed)
+    if iv is not None:
+        (hl, hh), (vl, vh) = iv
+        cell += (f" (seeds resampled, 10-90 %: {fmt_ratio(hl)}-{fmt_ratio(hh)} / "
+                 f"{fmt_ratio(vl)}-{fmt_ratio(vh)})")
+    return cell
+
+
 def class_table(summaries: list[SpacingSummary]) -> str:
     """The main table: figures of the matching spacing class."""
     header = ["spacing m", "seeds", "H80 m", "H95 m", "V80 m", "V95 m", "H95/H80", "V95/V80",
@@ -558,6 +627,7 @@ def class_table(summaries: list[SpacingSummary]) -> str:
             spread(s.mid_gain_sigma, fmt_ratio) if s.mid_gain_sigma else "n/a",
             spread(s.loo_ratio, fmt_ratio),
             (f"{spread(s.loo_solution_h, fmt_ratio)} / {spread(s.loo_solution_v, fmt_ratio)}"
+             + pooled_loo_cell(s)
              if s.loo_solution_h else "n/a"),
             f"{statistics.median(s.used_markers):g}",
             spread(s.process_s, fmt_s),

@@ -1262,14 +1262,12 @@ impl Ekf {
         r
     }
 
-    /// Covariance (ENU, m²) of the position error, after bringing the
-    /// covariance up to the state time.
-    pub fn position_covariance(&mut self) -> anyhow::Result<Matrix3<f64>> {
+    /// The merge covariance ([`Ekf::merge_covariance`]) after bringing the
+    /// covariance up to the state time: a marker's prior, for the
+    /// leave-one-out merge.
+    pub fn stepped_merge_covariance(&mut self) -> anyhow::Result<crate::smooth::CovM> {
         self.covariance_step()?;
-        Ok(self
-            .nav_covariance()
-            .fixed_view::<3, 3>(POS, POS)
-            .into_owned())
+        Ok(self.merge_covariance())
     }
 
     /// A position fix (a marker pass, zI): `fix` with noise covariance `r`
@@ -1303,7 +1301,7 @@ impl Ekf {
     }
 
     /// Covariance of the navigation errors (δr ENU m, δv m/s, φ rad): the
-    /// block the forward–backward merge combines.
+    /// leading block of [`Ekf::merge_covariance`].
     pub fn nav_covariance(&self) -> SMatrix<f64, 9, 9> {
         on_cov!(&self.p, p => p.leading_covariance::<9>())
     }

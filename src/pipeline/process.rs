@@ -710,12 +710,31 @@ struct MarkerOutcome {
     accepted: bool,
     /// This filter's own normalized innovation squared (3 dof).
     nis: f64,
-    /// The filter's position before it applied the pass, and its covariance.
-    prior_pos: Geodetic,
-    prior_cov_m2: Matrix3<f64>,
+    /// The filter's solution before it applied the pass: the navigation
+    /// state, its odometer scale error estimate and their merge covariance.
+    prior: Prior,
     /// Backward only: the leave-one-out check against the forward prior,
     /// which made the backward filter's gating decision.
     loo: Option<LeaveOneOut>,
+}
+
+/// One filter's solution before it applied a marker pass, for the
+/// leave-one-out merge.
+#[derive(Clone, Debug)]
+struct Prior {
+    state: NavState,
+    odo_scale: f64,
+    cov: CovM,
+}
+
+impl Prior {
+    fn input(&self) -> MergeInput<'_> {
+        MergeInput {
+            state: &self.state,
+            odo_scale: self.odo_scale,
+            cov: &self.cov,
+        }
+    }
 }
 
 // ---------------------------------------------------------------- filter runner
@@ -738,7 +757,7 @@ struct Runner {
     outcomes: Vec<MarkerOutcome>,
     /// Backward only: the forward filter's priors at each pass, keyed by
     /// marker id and pass time, for the leave-one-out gate.
-    forward_priors: BTreeMap<(String, u64), (Geodetic, Matrix3<f64>)>,
+    forward_priors: BTreeMap<(String, u64), Prior>,
     events: Vec<Event>,
     /// NIS of the applied updates, by type and chainage window (/nav/innovations).
     innovations: InnovationLog,
@@ -1079,10 +1098,13 @@ impl Runner {
             ),
             along,
         );
-        let prior_pos = self.ekf.state.pos;
-        let prior_cov_m2 = self.ekf.position_covariance()?;
+        let prior = Prior {
+            cov: self.ekf.stepped_merge_covariance()?,
+            state: self.ekf.state,
+            odo_scale: self.ekf.odo_scale,
+        };
         // Backward, the gate is the leave-one-out test against the forward
-        // prediction: the two filters' positions before either applied this
+        // prediction: the two filters' solutions before either applied this
         // pass, merged. It uses everything but the marker itself, so it
         // stays sharp while the backward filter alone is still uncertain
         // (its heading is unknown until it has passed two markers) and it
@@ -1090,7 +1112,7 @@ impl Runner {
         let loo = self
             .forward_priors
             .get(&(id.to_string(), t_ns))
-            .and_then(|(x_f, p_f)| leave_one_out(&fix, &r, x_f, p_f, &prior_pos, &prior_cov_m2));
+            .and_then(|f| leave_one_out(&fix, &r, f.input(), prior.input()));
         let gate = match &loo {
             Some(l) => Gate::Decided(l.nis <= self.ekf.config().gate_chi2_3dof),
             None => self.ekf.marker_gate(),
@@ -1111,8 +1133,7 @@ impl Runner {
             direction: self.ekf.direction,
             accepted: inn.accepted,
             nis: inn.nis,
-            prior_pos,
-            prior_cov_m2,
+            prior,
             loo,
         });
         Ok(())
@@ -1874,7 +1895,7 @@ fn process_once(
                 runner.forward_priors = fwd_done
                     .outcomes
                     .iter()
-                    .map(|o| ((o.id.clone(), o.t_ns), (o.prior_pos, o.prior_cov_m2)))
+                    .map(|o| ((o.id.clone(), o.t_ns), o.prior.clone()))
                     .collect();
                 let mut forward = fwd_spill.reader(true)?;
                 let next_fwd = forward.next_record()?;

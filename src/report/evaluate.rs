@@ -126,6 +126,23 @@ pub struct CrossValCheck {
     /// (`smooth::solution_p80`); `None` without those sigmas.
     pub solution_h80_m: Option<f64>,
     pub solution_v80_m: Option<f64>,
+    /// Each marker's figures in pass-time order, so that residuals of many
+    /// runs can be pooled (one run's 80 % levels hang on a few dozen markers).
+    pub per_marker: Vec<CrossValPoint>,
+}
+
+/// One leave-one-out residual against the truth (m, and m² for the noise).
+#[derive(Clone, Debug, Serialize)]
+pub struct CrossValPoint {
+    pub marker_id: String,
+    pub residual_h_m: f64,
+    pub residual_v_m: f64,
+    pub true_error_h_m: f64,
+    pub true_error_v_m: f64,
+    /// The residual's own noise variance (survey and pass timing), E + N and
+    /// U; `None` without `noise_sigma_enu_m`.
+    pub noise_var_h_m2: Option<f64>,
+    pub noise_var_v_m2: Option<f64>,
 }
 
 /// Compares `/nav/crossval` of `solution` with the truth (see [`CrossValCheck`]).
@@ -143,6 +160,7 @@ fn crossval_check(solution: &Path, truth: &Path, survey: &Survey) -> Result<Opti
     let mut prev: Option<NavState> = None;
     let (mut rh, mut th, mut rv, mut tv) = (vec![], vec![], vec![], vec![]);
     let mut noise = ResidualNoise::default();
+    let mut per_marker = Vec::new();
     let mut i = 0;
     while let Some(m) = tru.next_message()? {
         let b: NavState = m.decode()?;
@@ -164,12 +182,25 @@ fn crossval_check(solution: &Path, truth: &Path, survey: &Survey) -> Result<Opti
             let fix_to_truth =
                 ecef_to_enu_matrix(&fix) * (geodetic_to_ecef(&pos) - geodetic_to_ecef(&fix));
             let err = -res - fix_to_truth;
+            let var = r
+                .noise_sigma_enu_m
+                .as_ref()
+                .map(|n| nalgebra::Vector3::new(n.x * n.x, n.y * n.y, n.z * n.z));
+            per_marker.push(CrossValPoint {
+                marker_id: r.marker_id.clone(),
+                residual_h_m: res.x.hypot(res.y),
+                residual_v_m: res.z.abs(),
+                true_error_h_m: err.x.hypot(err.y),
+                true_error_v_m: err.z.abs(),
+                noise_var_h_m2: var.map(|v| v.x + v.y),
+                noise_var_v_m2: var.map(|v| v.z),
+            });
             rh.push(res.x.hypot(res.y));
             rv.push(res.z.abs());
             th.push(err.x.hypot(err.y));
             tv.push(err.z.abs());
-            if let Some(n) = &r.noise_sigma_enu_m {
-                noise.add(&nalgebra::Vector3::new(n.x * n.x, n.y * n.y, n.z * n.z));
+            if let Some(v) = &var {
+                noise.add(v);
             }
         }
         prev = Some(b);
@@ -189,6 +220,7 @@ fn crossval_check(solution: &Path, truth: &Path, survey: &Survey) -> Result<Opti
         true_error_v80_m: Percentiles::of(&mut tv).p80,
         solution_h80_m: solution.map(|s| s.0),
         solution_v80_m: solution.map(|s| s.1),
+        per_marker,
     }))
 }
 

@@ -140,25 +140,19 @@ impl ResidualNoise {
 }
 
 /// Leave-one-out residual of `fix` (noise covariance `r`, ENU m²) against the
-/// forward prediction (`x_f`, `p_f`) and the backward one (`x_b`, `p_b`),
-/// merged over the position alone (not over the ten states of [`merge`], so
-/// it leaves out what the velocity, attitude and odometer-scale correlations
-/// add to the smoothed position): e = e_f + P_f (P_f + P_b)⁻¹ (e_b − e_f),
-/// P = P_f − P_f (P_f + P_b)⁻¹ P_f, NIS = eᵀ (P + R)⁻¹ e.
+/// forward and the backward predictions, each taken before it applied the
+/// fix, combined by [`merge`] (its ten states, so the prediction is exactly
+/// the smoothed solution without the fix): e = x_s ⊖ fix, P its position
+/// covariance, NIS = eᵀ (P + R)⁻¹ e.
 pub fn leave_one_out(
     fix: &Geodetic,
     r: &Matrix3<f64>,
-    x_f: &Geodetic,
-    p_f: &Matrix3<f64>,
-    x_b: &Geodetic,
-    p_b: &Matrix3<f64>,
+    f: MergeInput,
+    b: MergeInput,
 ) -> Option<LeaveOneOut> {
-    let e_f = enu_from(fix, x_f);
-    let e_b = enu_from(fix, x_b);
-    let k = p_f * (p_f + p_b).try_inverse()?;
-    let e = e_f + k * (e_b - e_f);
-    let p = p_f - k * p_f;
-    let p = 0.5 * (p + p.transpose());
+    let (s, ps) = merge(f, b)?;
+    let e = enu_from(fix, &s.pos);
+    let p: Matrix3<f64> = ps.fixed_view::<3, 3>(0, 0).into_owned();
     let nis = e.dot(&(p + r).cholesky()?.solve(&e));
     Some(LeaveOneOut {
         residual_enu_m: e,
@@ -322,15 +316,48 @@ mod tests {
         // 0.36 / 0.24 = 1.5 (exact arithmetic; 1e-6 covers the ENU
         // conversion of metre offsets).
         let fix = Geodetic::from_deg(52.0, 48.0, 100.0);
-        let x_f = geodetic_at_enu(&fix, &Vector3::new(1.0, 0.0, 0.0));
-        let x_b = geodetic_at_enu(&fix, &Vector3::new(-1.0, 0.0, 0.0));
-        let p_f = Matrix3::identity();
-        let p_b = Matrix3::identity() * 0.25;
+        let at = |east_m: f64| NavState {
+            pos: geodetic_at_enu(&fix, &Vector3::new(east_m, 0.0, 0.0)),
+            ..state(5.0, 0.0)
+        };
+        let (x_f, x_b) = (at(1.0), at(-1.0));
+        let p_f = CovM::identity();
+        let p_b = CovM::identity() * 0.25;
         let r = Matrix3::identity() * 0.04;
-        let l = leave_one_out(&fix, &r, &x_f, &p_f, &x_b, &p_b).unwrap();
+        let l = leave_one_out(&fix, &r, side(&x_f, 0.0, &p_f), side(&x_b, 0.0, &p_b)).unwrap();
         assert!((l.residual_enu_m - Vector3::new(-0.6, 0.0, 0.0)).norm() < 1e-6);
         assert!((l.prediction_cov_m2[(0, 0)] - 0.2).abs() < 1e-9);
         assert!((l.prediction_cov_m2[(1, 1)] - 0.2).abs() < 1e-9);
         assert!((l.nis - 1.5).abs() < 1e-5);
+        // Through the odometer scale: the forward east error tied to its scale
+        // error (ρ = 0.9), the backward's scale better known and 1 % away from
+        // the forward's. The scale difference moves the east estimate by
+        // P_f[e,k] (P_f + P_b)⁻¹ ..., so the residual differs from the
+        // position-only merge's; the ten-state information form gives it.
+        let mut pf = CovM::identity();
+        pf[(9, 9)] = 1e-4;
+        pf[(0, 9)] = 0.9 * 1e-2;
+        pf[(9, 0)] = pf[(0, 9)];
+        let mut pb = CovM::identity() * 0.25;
+        pb[(9, 9)] = 1e-6;
+        let l = leave_one_out(&fix, &r, side(&x_f, 0.0, &pf), side(&x_b, 1e-2, &pb)).unwrap();
+        let (fi, bi) = (pf.try_inverse().unwrap(), pb.try_inverse().unwrap());
+        let mut df = SVector::<f64, 10>::zeros();
+        df[0] = 1.0;
+        let mut db = SVector::<f64, 10>::zeros();
+        db[0] = -1.0;
+        // δ = truth − estimate for the scale: truth 0, estimates 0 and 1e-2.
+        db[9] = -1e-2;
+        let ds = (fi + bi).try_inverse().unwrap() * (fi * df + bi * db);
+        assert!(
+            (l.residual_enu_m.x - ds[0]).abs() < 1e-6,
+            "{} vs {}",
+            l.residual_enu_m.x,
+            ds[0]
+        );
+        assert!(
+            (l.residual_enu_m.x + 0.6).abs() > 0.05,
+            "the scale must matter here"
+        );
     }
 }
