@@ -123,13 +123,28 @@ pub struct FilterConfig {
     pub cov_period_s: f64,
     /// Non-holonomic constraint noise: lateral and vertical body velocity, m/s
     /// (the pig rides the pipe wall on its cups; welds and ovality jolt it by
-    /// a cm/s or so). Measured on six 20 km runs (500-6000 m spacing), with the
-    /// bend noise of the odometer at 5 % (process.rs): 0.03 ->
-    /// 0.015 took H80 0.117-0.258 -> 0.095-0.254 m and V80 0.07-0.16 ->
-    /// 0.05-0.15 m; 0.01 gave little more and an overconfident vertical.
+    /// a cm/s or so, but the pipe bounds its offset from the axis to mm, so
+    /// the violation has little power at low frequency, while white noise
+    /// of σ per 0.1 s window lets the cross-track position random-walk by
+    /// σ √(0.1 s) per √s: 8 cm per 1000 m at 0.015 m/s and 3.3 m/s).
+    /// Session 1: 0.03 -> 0.015 took H80 0.117-0.258 -> 0.095-0.254 m, V80
+    /// 0.07-0.16 -> 0.05-0.15 m on six runs. Session 15 (BENCHMARKS.md):
+    /// 0.015 -> 0.0075 on the 80 benchmark runs took V80 −3 to −21 % at
+    /// 500-2000 m and the pooled inside-80 % shares from 5 to 8 of 10 cells
+    /// in 70-90 %, the separation's χ² from 2.21 to 2.65 (of 3); on eight
+    /// held-out seeds likewise.
     pub nhc_sigma_m_s: f64,
     /// Zero-velocity measurement noise while the tool stands still, m/s.
     pub zupt_sigma_m_s: f64,
+    /// The zero-velocity noise along the tool's axis, m/s: the wheels read
+    /// still over two windows while the tool may creep below a tick per two
+    /// windows (at a departure before the first tick, into a stop), so
+    /// along the axis the update cannot be sharper than that creep
+    /// ([`FilterConfig::creep_sigma`]); never below `zupt_sigma_m_s`. With
+    /// 2 mm/s there, departures flagged the first zero-velocity window of
+    /// 11 of 80 benchmark runs (NIS 22 at 1.2 cm/s of creep; BENCHMARKS.md,
+    /// session 15).
+    pub zupt_along_sigma_m_s: f64,
     /// Chi-square gate for 3-component position fixes (99.9 %, 3 dof).
     pub gate_chi2_3dof: f64,
     /// The odometer as velocity (zIV, 24 states) or as position (zIII, 27).
@@ -141,13 +156,23 @@ pub struct FilterConfig {
     pub odometer_ins_gate: bool,
 }
 
+impl FilterConfig {
+    /// 1σ of a creep the wheels cannot see: a speed uniform between zero and
+    /// one tick (`meters_per_tick`) per two odometer windows of `window_s`
+    /// (the wheel combiner's "still"): tick / (2 window) / √3.
+    pub fn creep_sigma(meters_per_tick: f64, window_s: f64) -> f64 {
+        meters_per_tick / (2.0 * window_s) / 3f64.sqrt()
+    }
+}
+
 impl Default for FilterConfig {
     fn default() -> Self {
         Self {
             class: SensorClass::default(),
             cov_period_s: 0.3,
-            nhc_sigma_m_s: 0.015,
+            nhc_sigma_m_s: 0.0075,
             zupt_sigma_m_s: 0.002,
+            zupt_along_sigma_m_s: Self::creep_sigma(0.003, 0.1),
             gate_chi2_3dof: 16.266,
             odometer: OdometerMode::Velocity,
             position_nhc: true,
@@ -1202,7 +1227,16 @@ impl Ekf {
     /// observable through the misresolved gravity).
     pub fn update_zero_velocity(&mut self) -> anyhow::Result<Option<Innovation<3>>> {
         let y = self.state.vel_enu_m_s;
-        let r = SVector::<f64, 3>::repeat(self.cfg.zupt_sigma_m_s.powi(2));
+        // In the body frame (the rows of zIV at zero odometer speed): along
+        // the axis the wheels' unseen creep, across it the pipe holds the tool.
+        let r = SVector::<f64, 3>::new(
+            self.cfg
+                .zupt_along_sigma_m_s
+                .max(self.cfg.zupt_sigma_m_s)
+                .powi(2),
+            self.cfg.zupt_sigma_m_s.powi(2),
+            self.cfg.zupt_sigma_m_s.powi(2),
+        );
         let ins_path_m = self.odo_disp_b_m.x.abs();
         self.odo_speed_m_s = 0.0;
         self.odo_disp_b_m = Vector3::zeros();
@@ -1241,8 +1275,8 @@ impl Ekf {
                 .nhc_only(&hv, &rb, &yb, s_along, phi.as_ref())
                 .map(Some);
         }
-        let h = at_step(model::zero_velocity_h());
-        self.update_carried(&h, &r, &y, phi.as_ref()).map(Some)
+        let h = at_step(model::odometer_velocity_h(&c, &y, 0.0));
+        self.update_carried(&h, &r, &v_b, phi.as_ref()).map(Some)
     }
 
     /// Noise covariance (ENU, m²) of a marker fix: the survey's 1σ
@@ -1370,6 +1404,59 @@ mod tests {
             prev = Some(inc);
         }
         ekf
+    }
+
+    /// A zero-velocity update at rest, heading 30° and rolled 40°: along the
+    /// tool's axis it is held to the creep the wheels cannot see (8.7 mm/s
+    /// for 3 mm ticks), across it to 2 mm/s. From a velocity prior of 0.5
+    /// m/s per axis one update leaves ≈ the measurement's σ on each axis of
+    /// the body, so the along-axis σ must be ~4x the across ones (3x bounds
+    /// it); with the creep set to the 2 mm/s, the rows are the old ENU
+    /// ones and the three σ equal within 10 % (the test can tell).
+    #[test]
+    fn zero_velocity_holds_the_axis_to_the_unseen_creep() {
+        let att = UnitQuaternion::from_euler_angles(40f64.to_radians(), 0.0, 60f64.to_radians());
+        let state = NavState {
+            t_ns: 1_000_000_000,
+            pos: Geodetic {
+                lat_rad: 55f64.to_radians(),
+                lon_rad: 37f64.to_radians(),
+                height_m: 150.0,
+            },
+            vel_enu_m_s: Vector3::zeros(),
+            att,
+        };
+        for (creep, ratio_ok) in [
+            (FilterConfig::creep_sigma(0.003, 0.1), (3.0, 6.0)),
+            (0.002, (0.9, 1.1)),
+        ] {
+            let cfg = FilterConfig {
+                zupt_along_sigma_m_s: creep,
+                ..FilterConfig::default()
+            };
+            let var = model::initial_variances(
+                &cfg.class,
+                Vector3::repeat(0.5),
+                0.05,
+                Vector3::new(0.05f64, 0.05, 0.5).map(f64::to_radians),
+            );
+            let mut ekf = Ekf::new(state, &var, Direction::Forward, cfg).unwrap();
+            ekf.covariance_step().unwrap();
+            ekf.update_zero_velocity().unwrap().unwrap();
+            ekf.covariance_step().unwrap();
+            let c = ekf.state.dcm();
+            let p_vv = ekf
+                .nav_covariance()
+                .fixed_view::<3, 3>(VEL, VEL)
+                .into_owned();
+            let p_b = c.transpose() * p_vv * c;
+            let s = p_b.diagonal().map(f64::sqrt);
+            let r = s.x / s.y.max(s.z);
+            assert!(
+                r > ratio_ok.0 && r < ratio_ok.1,
+                "creep {creep}: body σ {s:?}, ratio {r}"
+            );
+        }
     }
 
     /// The sparse H Φ and Φ δx equal the dense products with F at a rolled,

@@ -324,14 +324,6 @@ pub fn position_h() -> SMatrix<f64, 3, N> {
     h
 }
 
-/// Rows of H for zero velocity while the tool stands still: z = v_est.
-pub fn zero_velocity_h() -> SMatrix<f64, 3, N> {
-    let mut h = SMatrix::<f64, 3, N>::zeros();
-    h.fixed_view_mut::<3, 3>(0, VEL)
-        .copy_from(&Matrix3::identity());
-    h
-}
-
 /// φ from an estimated and a true attitude: C_est C_true^T = I − [φ×].
 pub fn attitude_error(c_est: &Matrix3<f64>, c_true: &Matrix3<f64>) -> Vector3<f64> {
     let r = c_est * c_true.transpose();

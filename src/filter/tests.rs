@@ -914,7 +914,8 @@ fn heading_linearization_variance_matches_gaussian_moments() {
             );
         }
     }
-    // Normal navigation (σ 0.1°): under a millionth of the 0.015 m/s constraint's R.
+    // Normal navigation (σ 0.1°): under a millionth of the non-holonomic R.
     let (a, c) = super::ekf::heading_linearization_variance(v, 0.1f64.to_radians().powi(2));
-    assert!(a.max(c) < 1e-6 * 0.015f64.powi(2), "{a} {c}");
+    let nhc = super::ekf::FilterConfig::default().nhc_sigma_m_s;
+    assert!(a.max(c) < 1e-6 * nhc.powi(2), "{a} {c}");
 }

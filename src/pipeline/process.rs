@@ -1741,6 +1741,10 @@ fn process_once(
         odometer: opts.odometer,
         // `--no-wheel-exclusion` keeps every wheel's reading, against the INS too.
         odometer_ins_gate: opts.wheel_exclusion,
+        zupt_along_sigma_m_s: FilterConfig::creep_sigma(
+            meters_per_tick,
+            ODO_WINDOW_NS as f64 * 1e-9,
+        ),
         ..FilterConfig::default()
     };
     if !opts.marker_gate {
