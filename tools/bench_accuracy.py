@@ -450,9 +450,8 @@ class SpacingSummary:
     # estimate of the solution's own error): H and V.
     loo_solution_h: list[float] = dataclasses.field(default_factory=list)
     loo_solution_v: list[float] = dataclasses.field(default_factory=list)
-    # Every seed's leave-one-out markers (evaluate's crossval.per_marker), for
+    # Each seed's leave-one-out markers (evaluate's crossval.per_marker), for
     # the pooled estimate.
-    loo_points: list[dict] = dataclasses.field(default_factory=list)
     loo_points_per_seed: list[list[dict]] = dataclasses.field(default_factory=list)
     all_h80: list[float] = dataclasses.field(default_factory=list)
     all_h95: list[float] = dataclasses.field(default_factory=list)
@@ -491,7 +490,6 @@ def summarize(spacing_m: float, results: list[CaseResult]) -> SpacingSummary:
             if cv.get("solution_h80_m") is not None:
                 s.loo_solution_h.append(ratio(cv["solution_h80_m"], cv["true_error_h80_m"]))
                 s.loo_solution_v.append(ratio(cv["solution_v80_m"], cv["true_error_v80_m"]))
-            s.loo_points += cv.get("per_marker", [])
             s.loo_points_per_seed.append(cv.get("per_marker", []))
         if e["within_80_bound"] is not None:
             s.inside_h.append(100 * e["within_80_bound"]["horizontal"])
@@ -583,10 +581,11 @@ def pooled_loo_interval(per_seed: list[list[dict]], draws: int = 400) -> tuple[t
 
 def pooled_loo_cell(s: SpacingSummary) -> str:
     """'; pooled (N markers) H / V (bootstrap 10-90 % H lo-hi / V lo-hi)' or ''."""
-    pl = pooled_loo(s.loo_points)
+    points = [q for seed in s.loo_points_per_seed for q in seed]
+    pl = pooled_loo(points)
     if pl is None:
         return ""
-    cell = f"; pooled ({len(s.loo_points)} markers) {fmt_ratio(pl[0])} / {fmt_ratio(pl[1])}"
+    cell = f"; pooled ({len(points)} markers) {fmt_ratio(pl[0])} / {fmt_ratio(pl[1])}"
     iv = pooled_loo_interval(s.loo_points_per_seed)
     if iv is not None:
         (hl, hh), (vl, vh) = iv

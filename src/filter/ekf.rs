@@ -1364,10 +1364,14 @@ impl Ekf {
 mod tests {
     use super::*;
 
-    /// A filter 0.5 s into a bend at 10 °/s while speeding up at 0.5 m/s²
-    /// from 2 m/s east, its covariance stepped at 0.3 s (0.2 s pending), the
-    /// odometer window open since the start.
-    fn in_a_bend(direction: Direction) -> Ekf {
+    /// A filter at t = 1 s, 55° N, with velocity `vel` (ENU) and attitude
+    /// `att`, from alignment-sized variances (0.5 m/s, 0.05°/0.05°/0.5°).
+    fn started(
+        vel: Vector3<f64>,
+        att: UnitQuaternion<f64>,
+        direction: Direction,
+        cfg: FilterConfig,
+    ) -> Ekf {
         let state = NavState {
             t_ns: 1_000_000_000,
             pos: Geodetic {
@@ -1375,17 +1379,29 @@ mod tests {
                 lon_rad: 37f64.to_radians(),
                 height_m: 150.0,
             },
-            vel_enu_m_s: Vector3::new(2.0, 0.0, 0.0),
-            att: UnitQuaternion::identity(),
+            vel_enu_m_s: vel,
+            att,
         };
-        let cfg = FilterConfig::default();
         let var = model::initial_variances(
             &cfg.class,
             Vector3::repeat(0.5),
             0.05,
             Vector3::new(0.05f64, 0.05, 0.5).map(f64::to_radians),
         );
-        let mut ekf = Ekf::new(state, &var, direction, cfg).unwrap();
+        Ekf::new(state, &var, direction, cfg).unwrap()
+    }
+
+    /// A filter 0.5 s into a bend at 10 °/s while speeding up at 0.5 m/s²
+    /// from 2 m/s east, its covariance stepped at 0.3 s (0.2 s pending), the
+    /// odometer window open since the start.
+    fn in_a_bend(direction: Direction) -> Ekf {
+        let vel = Vector3::new(2.0, 0.0, 0.0);
+        let mut ekf = started(
+            vel,
+            UnitQuaternion::identity(),
+            direction,
+            FilterConfig::default(),
+        );
         let (dt, rate, accel) = (0.005, 10f64.to_radians(), 0.5);
         let mut prev: Option<ImuIncrement> = None;
         for k in 1..=100 {
@@ -1416,16 +1432,6 @@ mod tests {
     #[test]
     fn zero_velocity_holds_the_axis_to_the_unseen_creep() {
         let att = UnitQuaternion::from_euler_angles(40f64.to_radians(), 0.0, 60f64.to_radians());
-        let state = NavState {
-            t_ns: 1_000_000_000,
-            pos: Geodetic {
-                lat_rad: 55f64.to_radians(),
-                lon_rad: 37f64.to_radians(),
-                height_m: 150.0,
-            },
-            vel_enu_m_s: Vector3::zeros(),
-            att,
-        };
         for (creep, ratio_ok) in [
             (FilterConfig::creep_sigma(0.003, 0.1), (3.0, 6.0)),
             (0.002, (0.9, 1.1)),
@@ -1434,13 +1440,7 @@ mod tests {
                 zupt_along_sigma_m_s: creep,
                 ..FilterConfig::default()
             };
-            let var = model::initial_variances(
-                &cfg.class,
-                Vector3::repeat(0.5),
-                0.05,
-                Vector3::new(0.05f64, 0.05, 0.5).map(f64::to_radians),
-            );
-            let mut ekf = Ekf::new(state, &var, Direction::Forward, cfg).unwrap();
+            let mut ekf = started(Vector3::zeros(), att, Direction::Forward, cfg);
             ekf.covariance_step().unwrap();
             ekf.update_zero_velocity().unwrap().unwrap();
             ekf.covariance_step().unwrap();

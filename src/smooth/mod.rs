@@ -331,9 +331,10 @@ mod tests {
         assert!((l.nis - 1.5).abs() < 1e-5);
         // Through the odometer scale: the forward east error tied to its scale
         // error (ρ = 0.9), the backward's scale better known and 1 % away from
-        // the forward's. The scale difference moves the east estimate by
-        // P_f[e,k] (P_f + P_b)⁻¹ ..., so the residual differs from the
-        // position-only merge's; the ten-state information form gives it.
+        // the forward's. The scale difference moves the east estimate through
+        // the forward's east-scale correlation, so the residual differs from
+        // the position-only merge's (−0.6 m); the ten-state information form
+        // gives it.
         let mut pf = CovM::identity();
         pf[(9, 9)] = 1e-4;
         pf[(0, 9)] = 0.9 * 1e-2;
