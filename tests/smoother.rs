@@ -256,6 +256,23 @@ fn cross_validation_checks_every_used_marker_without_it() {
         c["true_error_h80_m"].as_f64().unwrap(),
     );
     assert!(r >= 0.8 * t && r < t + 1.0, "{c}");
+    // Each marker's figures, for pooling runs: one per residual, in pass
+    // order, and the aggregate's 80 % levels are theirs (nearest rank, as
+    // `Percentiles`; exact, the same numbers).
+    let per = c["per_marker"].as_array().unwrap();
+    assert_eq!(per.len(), cv.len(), "{c}");
+    let p80 = |key: &str| {
+        let mut v: Vec<f64> = per.iter().map(|m| m[key].as_f64().unwrap()).collect();
+        v.sort_by(f64::total_cmp);
+        v[((0.8 * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
+    };
+    assert_eq!(p80("residual_h_m"), r, "{c}");
+    assert_eq!(p80("true_error_h_m"), t, "{c}");
+    assert!(
+        per.iter()
+            .all(|m| m["noise_var_h_m2"].as_f64().unwrap() > 0.0),
+        "{c}"
+    );
 }
 
 #[test]
