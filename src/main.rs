@@ -521,16 +521,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     "leave-one-out marker residuals (survey minus the solution without the marker):"
                 );
                 eprintln!(
-                    "  {:>16} {:>7}  {:>22}  {:>22}  {:>24}",
+                    "  {:>16} {:>7}  {:>22}  {:>22}  {:>40}",
                     "spacing",
                     "markers",
                     "horizontal 50/80/95 m",
                     "vertical 50/80/95 m",
-                    "solution H80/V80 m (*)"
+                    "solution H80 / V80 m, 10-90 % (*)"
                 );
+                let range = |r: Option<[f64; 2]>| match r {
+                    Some([lo, hi]) => format!("({lo:.3}-{hi:.3})"),
+                    None => "(too few markers)".to_string(),
+                };
                 for c in &s.crossval {
                     eprintln!(
-                        "  {:>16} {:>7}  {:>6.3} {:>6.3} {:>6.3}    {:>6.3} {:>6.3} {:>6.3}    {:>9.3} {:>9.3}",
+                        "  {:>16} {:>7}  {:>6.3} {:>6.3} {:>6.3}    {:>6.3} {:>6.3} {:>6.3}    {:>6.3} {} / {:>6.3} {}",
                         format!("<= {:.0} m", c.max_spacing_m),
                         c.markers,
                         c.horizontal_m.p50,
@@ -540,11 +544,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                         c.vertical_m.p80,
                         c.vertical_m.p95,
                         c.solution_h80_m,
-                        c.solution_v80_m
+                        range(c.solution_h80_interval_m),
+                        c.solution_v80_m,
+                        range(c.solution_v80_interval_m)
                     );
                 }
                 eprintln!(
-                    "  (*) the solution's own error at 80 %: the residuals' level with the survey's and the pass timing's noise (from their sigmas) taken out"
+                    "  (*) the solution's own error at 80 %: the residuals' level with the survey's and the pass timing's noise (from their sigmas) taken out; in brackets its 10-90 % range over resamples of the class's markers (with few markers, or a survey noisier than the solution, one run bounds the error rather than measures it)"
                 );
             }
             if strict {

@@ -244,6 +244,18 @@ fn cross_validation_checks_every_used_marker_without_it() {
         .map(|c| c["markers"].as_u64().unwrap())
         .sum();
     assert!(n > 0 && n as usize <= cv.len(), "{classes}");
+    // The estimate's 10-90 % range over resampled markers: none under five
+    // markers (the fixture's classes hold one or two), else ordered.
+    for c in classes.as_array().unwrap() {
+        for key in ["solution_h80_interval_m", "solution_v80_interval_m"] {
+            let iv = &c[key];
+            if c["markers"].as_u64().unwrap() < 5 {
+                assert!(iv.is_null(), "{c}");
+            } else {
+                assert!(iv[0].as_f64().unwrap() <= iv[1].as_f64().unwrap(), "{c}");
+            }
+        }
+    }
     // evaluate compares them with the truth: the residual holds the
     // prediction's true error plus the survey error (0.10 m per axis) and the
     // pass-time jitter (0.05 s × 3 m/s), so its 80 % level is at least the

@@ -41,7 +41,7 @@ use crate::pipeline::input_spill::{InputSpill, InputSpillWriter, ReverseInputs};
 use crate::pipeline::validate::{CheckConfig, Checked, NavCheck, Ticks};
 use crate::progress::Progress;
 use crate::report::evaluate::{Percentiles, SPACING_CLASSES_M};
-use crate::smooth::{LeaveOneOut, ResidualNoise, leave_one_out};
+use crate::smooth::{LeaveOneOut, ResidualNoise, leave_one_out, solution_p80_interval};
 
 /// Which corrections the solution uses (contract §5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -174,6 +174,11 @@ pub struct CrossValClass {
     /// the measurement's noise taken out (`smooth::solution_p80`).
     pub solution_h80_m: f64,
     pub solution_v80_m: f64,
+    /// Their 10-90 % intervals over resamples of this class's markers
+    /// (`smooth::solution_p80_interval`): what one run's few markers allow;
+    /// `None` under five markers.
+    pub solution_h80_interval_m: Option<[f64; 2]>,
+    pub solution_v80_interval_m: Option<[f64; 2]>,
 }
 
 /// The launch-trap alignment's result (issue 4; `launch` has the phases,
@@ -3081,6 +3086,9 @@ struct ClassResiduals {
     h: Vec<f64>,
     v: Vec<f64>,
     noise: ResidualNoise,
+    /// Each residual's noise variance, horizontal (E + N) and vertical, m².
+    noise_h_m2: Vec<f64>,
+    noise_v_m2: Vec<f64>,
 }
 
 impl ClassResiduals {
@@ -3088,8 +3096,14 @@ impl ClassResiduals {
         self.h.push(r.x.hypot(r.y));
         self.v.push(r.z.abs());
         self.noise.add(noise_var);
+        self.noise_h_m2.push(noise_var.x + noise_var.y);
+        self.noise_v_m2.push(noise_var.z);
     }
 }
+
+/// Bootstrap resamples behind each leave-one-out interval: the 10 % and
+/// 90 % points of 400 draws move by under 0.1 of the interval's width.
+const CROSSVAL_DRAWS: usize = 400;
 
 /// The leave-one-out residual of every marker the backward filter checked,
 /// and their 50/80/95 % by spacing class.
@@ -3159,6 +3173,11 @@ fn cross_validation(
         .zip(SPACING_CLASSES_M)
         .filter(|(c, _)| !c.h.is_empty())
         .map(|(mut c, max_spacing_m)| {
+            let interval = |r: &[f64], n: &[f64], dims| {
+                solution_p80_interval(r, n, dims, CROSSVAL_DRAWS).map(|(lo, hi)| [lo, hi])
+            };
+            let solution_h80_interval_m = interval(&c.h, &c.noise_h_m2, 2);
+            let solution_v80_interval_m = interval(&c.v, &c.noise_v_m2, 1);
             let (h, v) = (Percentiles::of(&mut c.h), Percentiles::of(&mut c.v));
             let (solution_h80_m, solution_v80_m) = c.noise.solution_p80(h.p80, v.p80);
             CrossValClass {
@@ -3166,6 +3185,8 @@ fn cross_validation(
                 markers: c.h.len(),
                 solution_h80_m,
                 solution_v80_m,
+                solution_h80_interval_m,
+                solution_v80_interval_m,
                 horizontal_m: h,
                 vertical_m: v,
             }

@@ -103,6 +103,50 @@ pub fn solution_p80(residual_p80_m: f64, noise_ms_m2: f64, dims: usize) -> f64 {
     (residual_p80_m.powi(2) - k * noise_ms_m2).max(0.0).sqrt()
 }
 
+/// 10-90 % interval of [`solution_p80`] over `draws` bootstrap resamples of
+/// the markers (each a residual `residual_m` with its noise variance
+/// `noise_var_m2`, in `dims` dimensions): how far one run's estimate can be
+/// trusted. With a few dozen markers where the survey noise dominates the
+/// residual (500 m spacing) it spans 0 to twice the estimate, so one run's
+/// figure is a bound, not a measurement; pooled over runs it agrees with the
+/// truth (BENCHMARKS.md, accuracy, session 15). A fixed generator seed keeps
+/// the output deterministic; `None` under [`INTERVAL_MIN_MARKERS`] markers,
+/// where resampling says nothing.
+pub fn solution_p80_interval(
+    residual_m: &[f64],
+    noise_var_m2: &[f64],
+    dims: usize,
+    draws: usize,
+) -> Option<(f64, f64)> {
+    let n = residual_m.len().min(noise_var_m2.len());
+    if n < INTERVAL_MIN_MARKERS || draws == 0 {
+        return None;
+    }
+    let mut rng = crate::sim::rng::Rng::from_parts(0x1ea7e, 1);
+    let mut est = Vec::with_capacity(draws);
+    let mut pick = Vec::with_capacity(n);
+    for _ in 0..draws {
+        pick.clear();
+        let mut noise = 0.0;
+        for _ in 0..n {
+            let i = rng.below(n);
+            pick.push(residual_m[i]);
+            noise += noise_var_m2[i];
+        }
+        pick.sort_by(f64::total_cmp);
+        // Nearest rank, as `report::evaluate::Percentiles`.
+        let r80 = pick[((0.8 * n as f64).ceil() as usize).clamp(1, n) - 1];
+        est.push(solution_p80(r80, noise / n as f64, dims));
+    }
+    est.sort_by(f64::total_cmp);
+    let at = |p: f64| est[((p * draws as f64) as usize).min(draws - 1)];
+    Some((at(0.1), at(0.9)))
+}
+
+/// Fewest markers [`solution_p80_interval`] resamples: with four, the 80 %
+/// level is the largest residual in 59 % of the resamples (1 − 0.8⁴).
+pub const INTERVAL_MIN_MARKERS: usize = 5;
+
 /// The noise of a set of leave-one-out residuals: its variances (E, N, U,
 /// m²) summed, to take it out of the residuals' 80 % levels with
 /// [`solution_p80`].
@@ -200,6 +244,47 @@ mod tests {
         assert!((solution_p80(1.2816 * 0.5f64.hypot(1.2), 1.44, 1) - 1.2816 * 0.5).abs() < 1e-9);
         // Residuals smaller than the noise explains: no solution error left.
         assert_eq!(solution_p80(0.1, 0.02, 2), 0.0);
+    }
+
+    #[test]
+    fn one_run_interval_covers_the_truth_and_narrows_with_markers() {
+        // As the first test: e ~ N(0, 0.05² I2), s ~ N(0, 0.10² I2). With 34
+        // markers (a 20 km run at 500 m) the 10-90 % interval must hold the
+        // true e80 (0.05 √(−2 ln 0.2) = 0.0897 m) on most runs; over 200 runs
+        // an honest 80 % interval holds it on 160 ± 6 (binomial 1σ), so 140
+        // is 3σ below. With 1000 markers it must be at least three times
+        // narrower (√(1000/34) = 5.4 for a well-behaved estimator).
+        let (se, ss) = (0.05, 0.10);
+        let e80 = se * (-2.0 * 0.2f64.ln()).sqrt();
+        let mut rng = crate::sim::rng::Rng::from_parts(11, 5);
+        let mut draw = |n: usize| -> (Vec<f64>, Vec<f64>) {
+            let r = (0..n)
+                .map(|_| {
+                    let (x, y) = (
+                        se * rng.normal() - ss * rng.normal(),
+                        se * rng.normal() - ss * rng.normal(),
+                    );
+                    x.hypot(y)
+                })
+                .collect();
+            (r, vec![2.0 * ss * ss; n])
+        };
+        let (mut inside, mut width34) = (0, 0.0);
+        for _ in 0..200 {
+            let (r, v) = draw(34);
+            let (lo, hi) = solution_p80_interval(&r, &v, 2, 200).unwrap();
+            assert!(lo <= hi);
+            inside += usize::from(lo <= e80 && e80 <= hi);
+            width34 += (hi - lo) / 200.0;
+        }
+        assert!(inside >= 140, "{inside} of 200");
+        let (r, v) = draw(1000);
+        let (lo, hi) = solution_p80_interval(&r, &v, 2, 200).unwrap();
+        assert!(hi - lo < width34 / 3.0, "{lo}-{hi} against {width34}");
+        assert!(lo <= e80 * 1.1 && hi >= e80 * 0.9, "{lo}-{hi} around {e80}");
+        // Deterministic, and too few markers are no interval.
+        assert_eq!(solution_p80_interval(&r, &v, 2, 200), Some((lo, hi)));
+        assert_eq!(solution_p80_interval(&r[..4], &v[..4], 2, 200), None);
     }
 
     fn side<'a>(state: &'a NavState, odo_scale: f64, cov: &'a CovM) -> MergeInput<'a> {
