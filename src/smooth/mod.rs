@@ -185,18 +185,40 @@ impl ResidualNoise {
 
 /// Leave-one-out residual of `fix` (noise covariance `r`, ENU m²) against the
 /// forward and the backward predictions, each taken before it applied the
-/// fix, combined by [`merge`] (its ten states, so the prediction is exactly
-/// the smoothed solution without the fix): e = x_s ⊖ fix, P its position
-/// covariance, NIS = eᵀ (P + R)⁻¹ e.
+/// fix, merged over the position and the odometer scale error (the states of
+/// [`merge`] that carry along-track position: the other filter's scale
+/// corrects each one's along-track drift). Velocity and attitude are left
+/// out: the two priors are at different IMU samples (each filter applies the
+/// pass at its own state time, up to 5 ms apart), and in a U-shaped crossing
+/// (0.7 rad/s of pitch rate) that offset is 70σ of attitude, which the
+/// ten-state merge turned into a 2.3 m vertical residual of a good marker
+/// (BENCHMARKS.md, session 15); the position's offset, v·Δt, is in the
+/// fix's along-track noise. With x = (δr, δk): e = fix-relative position
+/// of x_f + K (x_b ⊖ x_f), K = P_f (P_f + P_b)⁻¹, P = (P_f − K P_f) over δr,
+/// NIS = eᵀ (P + R)⁻¹ e.
 pub fn leave_one_out(
     fix: &Geodetic,
     r: &Matrix3<f64>,
     f: MergeInput,
     b: MergeInput,
 ) -> Option<LeaveOneOut> {
-    let (s, ps) = merge(f, b)?;
-    let e = enu_from(fix, &s.pos);
-    let p: Matrix3<f64> = ps.fixed_view::<3, 3>(0, 0).into_owned();
+    const IDX: [usize; 4] = [0, 1, 2, 9];
+    let pick = |p: &CovM| SMatrix::<f64, 4, 4>::from_fn(|i, j| p[(IDX[i], IDX[j])]);
+    let (pf, pb) = (pick(f.cov), pick(b.cov));
+    let e_f = enu_from(fix, &f.state.pos);
+    let e_b = enu_from(fix, &b.state.pos);
+    // As in `merge`: δ_b − δ_f, the odometer's error being truth − estimate.
+    let d = SVector::<f64, 4>::new(
+        e_b.x - e_f.x,
+        e_b.y - e_f.y,
+        e_b.z - e_f.z,
+        f.odo_scale - b.odo_scale,
+    );
+    let k = pf * (pf + pb).try_inverse()?;
+    let kd = k * d;
+    let e = e_f + Vector3::new(kd[0], kd[1], kd[2]);
+    let p: Matrix3<f64> = (pf - k * pf).fixed_view::<3, 3>(0, 0).into_owned();
+    let p = 0.5 * (p + p.transpose());
     let nis = e.dot(&(p + r).cholesky()?.solve(&e));
     Some(LeaveOneOut {
         residual_enu_m: e,
@@ -445,5 +467,33 @@ mod tests {
             (l.residual_enu_m.x + 0.6).abs() > 0.05,
             "the scale must matter here"
         );
+        // The two priors 5 ms apart in a U-shaped crossing: pitch 0.2° apart
+        // against 8" of attitude σ, the attitude correlated with the vertical
+        // position, ρ = +0.5 forward and −0.5 backward (as the two filters had
+        // it at that marker). The residual must not move (the ten-state merge
+        // moved it by metres, treating the offset as error).
+        let mut b_rot = x_b;
+        b_rot.att =
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.2f64.to_radians(), 0.0)) * x_b.att;
+        let mut pf = CovM::identity() * 0.01;
+        let mut pb = pf;
+        for (p, rho) in [(&mut pf, 0.5), (&mut pb, -0.5)] {
+            for i in 6..9 {
+                p[(i, i)] = 4e-5f64.powi(2);
+                p[(2, i)] = rho * 0.1 * 4e-5;
+                p[(i, 2)] = p[(2, i)];
+            }
+        }
+        let same = leave_one_out(&fix, &r, side(&x_f, 0.0, &pf), side(&x_b, 0.0, &pb)).unwrap();
+        let turned = leave_one_out(&fix, &r, side(&x_f, 0.0, &pf), side(&b_rot, 0.0, &pb)).unwrap();
+        assert!(
+            (same.residual_enu_m - turned.residual_enu_m).norm() < 1e-9,
+            "{:?} vs {:?}",
+            same.residual_enu_m,
+            turned.residual_enu_m
+        );
+        let (ten, _) = merge(side(&x_f, 0.0, &pf), side(&b_rot, 0.0, &pb)).unwrap();
+        let moved = (enu_from(&fix, &ten.pos) - same.residual_enu_m).norm();
+        assert!(moved > 0.1, "the ten-state merge would move it {moved} m");
     }
 }
