@@ -129,9 +129,9 @@ pub struct FilterConfig {
     /// σ √(0.1 s) per √s: 8 cm per 1000 m at 0.015 m/s and 3.3 m/s).
     /// Session 1: 0.03 -> 0.015 took H80 0.117-0.258 -> 0.095-0.254 m, V80
     /// 0.07-0.16 -> 0.05-0.15 m on six runs. Session 15 (BENCHMARKS.md):
-    /// 0.015 -> 0.0075 on the 80 benchmark runs took V80 −3 to −21 % at
+    /// 0.015 -> 0.0075 on the 80 benchmark runs took V80 −3 to −22 % at
     /// 500-2000 m and the pooled inside-80 % shares from 5 to 8 of 10 cells
-    /// in 70-90 %, the separation's χ² from 2.21 to 2.65 (of 3); on eight
+    /// in 70-90 %, the separation's χ² from 2.21 to 2.66 (of 3); on eight
     /// held-out seeds likewise.
     pub nhc_sigma_m_s: f64,
     /// Zero-velocity measurement noise while the tool stands still, m/s.
@@ -141,9 +141,9 @@ pub struct FilterConfig {
     /// windows (at a departure before the first tick, into a stop), so
     /// along the axis the update cannot be sharper than that creep
     /// ([`FilterConfig::creep_sigma`]); never below `zupt_sigma_m_s`. With
-    /// 2 mm/s there, departures flagged the first zero-velocity window of
-    /// 11 of 80 benchmark runs (NIS 22 at 1.2 cm/s of creep; BENCHMARKS.md,
-    /// session 15).
+    /// 2 mm/s there and the non-holonomic σ at 0.0075, departures flagged
+    /// the first zero-velocity window of 11 of 80 benchmark runs (NIS 22 at
+    /// 1.2 cm/s of creep; BENCHMARKS.md, session 15).
     pub zupt_along_sigma_m_s: f64,
     /// Chi-square gate for 3-component position fixes (99.9 %, 3 dof).
     pub gate_chi2_3dof: f64,
