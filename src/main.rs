@@ -319,7 +319,6 @@ enum Command {
     },
 }
 
-/// A length option: a finite number of metres above zero.
 /// Separation stretches (from m, to m, peak) for the closing lines:
 /// "a-b m (p sigma), …".
 fn stretch_list(s: &[(f64, f64, f64)]) -> String {
@@ -329,6 +328,7 @@ fn stretch_list(s: &[(f64, f64, f64)]) -> String {
         .join(", ")
 }
 
+/// A length option: a finite number of metres above zero.
 fn positive_m(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(x) if x.is_finite() && x > 0.0 => Ok(x),

@@ -41,7 +41,7 @@ use crate::pipeline::input_spill::{InputSpill, InputSpillWriter, ReverseInputs};
 use crate::pipeline::validate::{CheckConfig, Checked, NavCheck, Ticks};
 use crate::progress::Progress;
 use crate::report::evaluate::{Percentiles, SPACING_CLASSES_M};
-use crate::smooth::{LeaveOneOut, ResidualNoise, leave_one_out, solution_p80_interval};
+use crate::smooth::{LeaveOneOut, leave_one_out, solution_p80, solution_p80_interval};
 
 /// Which corrections the solution uses (contract §5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -3085,7 +3085,6 @@ struct CrossValidation {
 struct ClassResiduals {
     h: Vec<f64>,
     v: Vec<f64>,
-    noise: ResidualNoise,
     /// Each residual's noise variance, horizontal (E + N) and vertical, m².
     noise_h_m2: Vec<f64>,
     noise_v_m2: Vec<f64>,
@@ -3095,7 +3094,6 @@ impl ClassResiduals {
     fn add(&mut self, r: &Vector3<f64>, noise_var: &Vector3<f64>) {
         self.h.push(r.x.hypot(r.y));
         self.v.push(r.z.abs());
-        self.noise.add(noise_var);
         self.noise_h_m2.push(noise_var.x + noise_var.y);
         self.noise_v_m2.push(noise_var.z);
     }
@@ -3179,7 +3177,10 @@ fn cross_validation(
             let solution_h80_interval_m = interval(&c.h, &c.noise_h_m2, 2);
             let solution_v80_interval_m = interval(&c.v, &c.noise_v_m2, 1);
             let (h, v) = (Percentiles::of(&mut c.h), Percentiles::of(&mut c.v));
-            let (solution_h80_m, solution_v80_m) = c.noise.solution_p80(h.p80, v.p80);
+            // The residuals' noise, its mean square over the class's markers.
+            let mean = |n: &[f64]| n.iter().sum::<f64>() / n.len() as f64;
+            let solution_h80_m = solution_p80(h.p80, mean(&c.noise_h_m2), 2);
+            let solution_v80_m = solution_p80(v.p80, mean(&c.noise_v_m2), 1);
             CrossValClass {
                 max_spacing_m,
                 markers: c.h.len(),
