@@ -495,12 +495,10 @@ fn update_with<const M: usize, const S: usize>(
     y: &SVector<f64, M>,
     gate: Gate,
 ) -> Result<(Innovation<M>, Option<SVector<f64, S>>), super::UdError> {
-    let mut s_diag = SVector::<f64, M>::zeros();
-    for i in 0..M {
-        s_diag[i] = p.innovation_variance(&put_row(h, i), r_diag[i]);
-    }
-    // Gate on the full innovation covariance H P Hᵀ + R.
+    // Gate on the full innovation covariance H P Hᵀ + R; its diagonal is
+    // each row's own innovation variance.
     let s_full = p.projected_covariance(h) + SMatrix::<f64, M, M>::from_diagonal(r_diag);
+    let s_diag = s_full.diagonal();
     let nis = s_full
         .cholesky()
         .map(|c| y.dot(&c.solve(y)))
