@@ -1,4 +1,4 @@
-//! Cost of one covariance time step of the 24-state error model (issue 7:
+//! Cost of one covariance time step of the error model (N states, 27) (issue 7:
 //! the filter stages bound `process`): the dynamics matrix F, the transition
 //! Φ = I + FΔt + ½(FΔt)², Thornton's time update of U-D factors, and the 9×9
 //! navigation block of P that the merge and the output need.
@@ -50,13 +50,13 @@ fn covariance(c: &mut Criterion) {
     let q = model::process_noise::<N>(&class, 0.1);
     let p = warmed(&class, &lin);
     let mut g = c.benchmark_group("covariance");
-    g.bench_function("dynamics_24", |b| {
+    g.bench_function(format!("dynamics_{N}"), |b| {
         b.iter(|| model::dynamics::<N>(black_box(&lin), black_box(&class)))
     });
-    g.bench_function("transition_24", |b| {
+    g.bench_function(format!("transition_{N}"), |b| {
         b.iter(|| model::transition(black_box(&f), black_box(0.1)))
     });
-    g.bench_function("time_update_24", |b| {
+    g.bench_function(format!("time_update_{N}"), |b| {
         b.iter(|| {
             let mut p = black_box(p);
             p.time_update(black_box(&phi), black_box(&q))
@@ -64,10 +64,10 @@ fn covariance(c: &mut Criterion) {
             p
         })
     });
-    g.bench_function("full_covariance_24", |b| {
+    g.bench_function(format!("full_covariance_{N}"), |b| {
         b.iter(|| black_box(&p).covariance())
     });
-    g.bench_function("nav_block_9_of_24", |b| {
+    g.bench_function(format!("nav_block_9_of_{N}"), |b| {
         b.iter(|| black_box(&p).leading_covariance::<9>())
     });
     g.finish();

@@ -102,8 +102,8 @@ enum Command {
         /// merged), `odometer` (no markers), `none` (free inertial from the alignment).
         #[arg(long, value_enum, default_value = "full")]
         aiding: pignav::pipeline::process::Aiding,
-        /// The odometer corrects the SINS as `velocity` (zIV, 24 error states) or as
-        /// `position` (zIII: the odometric point dead-reckoned with the SINS attitude, 27).
+        /// The odometer corrects the SINS as `velocity` (zIV, 27 error states) or as
+        /// `position` (zIII: the odometric point dead-reckoned with the SINS attitude, 30).
         #[arg(long, value_enum, default_value = "velocity")]
         odometer: pignav::filter::ekf::OdometerMode,
         /// Also write the forward and backward solutions (/nav/forward, /nav/backward).

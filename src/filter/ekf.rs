@@ -16,16 +16,16 @@
 //! and zIII step the covariance to the state time first.
 //!
 //! The odometer corrects the SINS as velocity (zIV, [`Ekf::update_odometer`],
-//! 24 error states) or, with [`FilterConfig::odometer`] = position, as
-//! position (zIII, [`Ekf::update_odometer_position`]): 27 states, the last
+//! 27 error states) or, with [`FilterConfig::odometer`] = position, as
+//! position (zIII, [`Ekf::update_odometer_position`]): 30 states, the last
 //! three the error of the odometric point the filter dead-reckons beside the
 //! SINS (model.rs). The state dimension is a const generic of the covariance
-//! and of the model, so the velocity mode keeps its 24-state cost.
+//! and of the model, so the velocity mode keeps its 27-state cost.
 
 use nalgebra::{Matrix3, RowSVector, SMatrix, SVector, UnitQuaternion, Vector3};
 
 use super::model::{
-    self, ATT, BA_CONST, BA_GM, BG_CONST, BG_GM, Linearization, N, N_DR, ODO_MIS, ODO_POS,
+    self, ATT, BA_CONST, BA_GM, BA_X, BG_CONST, BG_GM, Linearization, N, N_DR, ODO_MIS, ODO_POS,
     ODO_SCALE, POS, SensorClass, StateVec, VEL,
 };
 use super::ud::UdCovariance;
@@ -49,11 +49,11 @@ pub const ODOMETER_POSITION_SIGMA_M: f64 = 0.01;
 #[serde(rename_all = "snake_case")]
 pub enum OdometerMode {
     /// zIV: window-mean body velocity against path length / window time,
-    /// with the non-holonomic constraint; 24 error states.
+    /// with the non-holonomic constraint; 27 error states.
     #[default]
     Velocity,
     /// zIII: SINS position against the odometric point dead-reckoned with the
-    /// SINS attitude; 27 error states (δr_odo appended).
+    /// SINS attitude; 30 error states (δr_odo appended).
     Position,
 }
 
@@ -147,7 +147,7 @@ pub struct FilterConfig {
     pub zupt_along_sigma_m_s: f64,
     /// Chi-square gate for 3-component position fixes (99.9 %, 3 dof).
     pub gate_chi2_3dof: f64,
-    /// The odometer as velocity (zIV, 24 states) or as position (zIII, 27).
+    /// The odometer as velocity (zIV, 27 states) or as position (zIII, 30).
     pub odometer: OdometerMode,
     /// With the odometer as position, also apply the non-holonomic rows.
     pub position_nhc: bool,
@@ -216,7 +216,7 @@ pub struct OdometerPositionNis {
 }
 
 /// The error-state covariance: [`N`] states with the odometer as velocity,
-/// [`N_DR`] with it as position (the velocity mode keeps its 24-state cost).
+/// [`N_DR`] with it as position (the velocity mode keeps its 27-state cost).
 // Two filters live per run, inline (no pointer chase on the hot path).
 #[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
@@ -251,6 +251,9 @@ pub struct Ekf {
     pub gyro_gm_rad_s: Vector3<f64>,
     pub accel_bias_m_s2: Vector3<f64>,
     pub accel_gm_m_s2: Vector3<f64>,
+    /// The x accelerometer's scale error and misalignment toward body y and
+    /// z (k_x, m_xy, m_xz; dimensionless, rad).
+    pub accel_x_row: Vector3<f64>,
     /// Odometer scale error and misalignment (μ_y, μ_z), rad.
     pub odo_scale: f64,
     pub odo_mis_rad: (f64, f64),
@@ -258,7 +261,7 @@ pub struct Ekf {
     cov_dt_s: f64,
     cov_dv_n: Vector3<f64>,
     /// F at the last covariance step without its velocity-attitude block,
-    /// for the updates until the next ([`SparseF`]; 24 states only).
+    /// for the updates until the next ([`SparseF`]; 27 states only).
     step_f: Option<SparseF>,
     /// Odometer-window accumulators: ∫ C^T v dt (body displacement) and time.
     odo_disp_b_m: Vector3<f64>,
@@ -389,18 +392,20 @@ fn dynamics_in<const S: usize>(
     }
 }
 
-/// Room for the non-zero entries of the 24-state F ([`model::dynamics`]: 58
+/// Room for the non-zero entries of the 27-state F ([`model::dynamics`]: 67
 /// outside the velocity-attitude block, 6 in it).
-const SPARSE_F_CAP: usize = 72;
+const SPARSE_F_CAP: usize = 76;
 
-/// A sparse 24 × 24 matrix as its non-zero entries (row, column, value):
+/// A sparse 27 × 27 matrix as its non-zero entries (row, column, value):
 /// F at the last covariance step without its velocity-attitude block
 /// ([`Ekf::step_f`]), or F Δt over the part of a covariance period since
 /// the step, for Φ(t, t_k) = I + F Δt (≤ 0.3 s: the second-order terms are
 /// below 1e-8 of the first here, e.g. a 0.02 °/h drift moves δv by
 /// ½ g b Δt² ≈ 4e-9 m/s). F at t_k in place of F over [t_k, t] is also
 /// within first order, but for [f×], whose specific force turns in a bend
-/// within the period: that block is the interval's own Σ C Δv.
+/// within the period: that block is the interval's own Σ C Δv (the
+/// x-accelerometer row's columns, C x̂ f^bᵀ, 100 ppm and 20" of f, keep the
+/// step's).
 #[derive(Clone, Copy, Debug)]
 struct SparseF {
     n: usize,
@@ -560,6 +565,7 @@ impl Ekf {
             gyro_gm_rad_s: Vector3::zeros(),
             accel_bias_m_s2: Vector3::zeros(),
             accel_gm_m_s2: Vector3::zeros(),
+            accel_x_row: Vector3::zeros(),
             odo_scale: 0.0,
             odo_mis_rad: (0.0, 0.0),
             cov_dt_s: 0.0,
@@ -588,7 +594,7 @@ impl Ekf {
         })
     }
 
-    /// [`Self::step_f`] at `lin` (None with the 27 states).
+    /// [`Self::step_f`] at `lin` (None with the 30 states).
     fn sparse_step_f(&self, lin: &Linearization) -> Option<SparseF> {
         let f = dynamics_in::<N>(lin, &self.cfg.class, self.direction);
         match self.p {
@@ -615,11 +621,15 @@ impl Ekf {
         matches!(self.p, Covariance::Position(_))
     }
 
-    /// The IMU sample with the current bias estimates removed.
+    /// The IMU sample with the current bias and x-accelerometer row
+    /// estimates removed (f_x − ê_x · f: the model's x row inverted to first
+    /// order, model.rs).
     fn compensate(&self, s: &ImuIncrement) -> ImuIncrement {
+        let mut dv_m_s = s.dv_m_s - (self.accel_bias_m_s2 + self.accel_gm_m_s2) * s.dt_s;
+        dv_m_s.x -= self.accel_x_row.dot(&dv_m_s);
         ImuIncrement {
             dtheta_rad: s.dtheta_rad - (self.gyro_bias_rad_s + self.gyro_gm_rad_s) * s.dt_s,
-            dv_m_s: s.dv_m_s - (self.accel_bias_m_s2 + self.accel_gm_m_s2) * s.dt_s,
+            dv_m_s,
             ..*s
         }
     }
@@ -809,12 +819,12 @@ impl Ekf {
         let r = match &mut self.p {
             Covariance::Velocity(p) => p.time_update(&model::StateMat::identity(), q),
             Covariance::Position(p) => {
-                let mut q27 = SVector::<f64, N_DR>::zeros();
-                q27.fixed_rows_mut::<N>(0).copy_from(q);
+                let mut q_dr = SVector::<f64, N_DR>::zeros();
+                q_dr.fixed_rows_mut::<N>(0).copy_from(q);
                 for i in 0..3 {
-                    q27[ODO_POS + i] = q_dr_m2;
+                    q_dr[ODO_POS + i] = q_dr_m2;
                 }
-                p.time_update(&SMatrix::identity(), &q27)
+                p.time_update(&SMatrix::identity(), &q_dr)
             }
         };
         r.map_err(|e| {
@@ -887,6 +897,7 @@ impl Ekf {
         self.gyro_gm_rad_s += Vector3::from(dx.fixed_rows::<3>(BG_GM));
         self.accel_bias_m_s2 += Vector3::from(dx.fixed_rows::<3>(BA_CONST));
         self.accel_gm_m_s2 += Vector3::from(dx.fixed_rows::<3>(BA_GM));
+        self.accel_x_row += Vector3::from(dx.fixed_rows::<3>(BA_X));
         self.odo_scale += dx[ODO_SCALE];
         self.odo_mis_rad.0 += dx[ODO_MIS];
         self.odo_mis_rad.1 += dx[ODO_MIS + 1];
@@ -990,8 +1001,8 @@ impl Ekf {
     }
 
     /// Φ(t, t_k) − I from the last covariance step t_k to the state time t
-    /// (F at t_k, its [f×] the interval's; [`SparseF`]) for the 24-state
-    /// covariance; None when P is at the state time. The 27-state covariance
+    /// (F at t_k, its [f×] the interval's; [`SparseF`]) for the 27-state
+    /// covariance; None when P is at the state time. The 30-state covariance
     /// (odometer as position, whose zIII update steps anyway) is stepped to
     /// the state time instead.
     fn pending_transition(&mut self) -> anyhow::Result<Option<SparseF>> {
@@ -1389,6 +1400,36 @@ mod tests {
         Ekf::new(state, &var, direction, cfg).unwrap()
     }
 
+    /// Feedback of an estimated x-accelerometer row, then the compensation:
+    /// an increment measured as (1 + k_x) f_x + m_xy f_y + m_xz f_z comes
+    /// back to the true one but for the second-order k_x (e·f) (1.5e-7 m/s²
+    /// here, 1.5e-8 of f; the bound 3e-7 of f). With the sign of either step
+    /// wrong the error would be 2 e·f, 1e-3 m/s² here.
+    #[test]
+    fn x_row_feedback_compensates_the_x_accelerometer() {
+        let cfg = FilterConfig::default();
+        let mut ekf = started(
+            Vector3::zeros(),
+            UnitQuaternion::identity(),
+            Direction::Forward,
+            cfg,
+        );
+        let e_x = Vector3::new(3e-4, 2e-4, -1.5e-4);
+        let mut dx = StateVec::zeros();
+        dx.fixed_rows_mut::<3>(BA_X).copy_from(&e_x);
+        ekf.feedback(&dx);
+        let (dt, f_true) = (0.005, Vector3::new(0.3, 3.8, 9.0));
+        let measured = f_true + Vector3::new(e_x.dot(&f_true), 0.0, 0.0);
+        let c = ekf.compensate(&ImuIncrement {
+            t_ns: 1_005_000_000,
+            dt_s: dt,
+            dtheta_rad: Vector3::zeros(),
+            dv_m_s: measured * dt,
+        });
+        let err = (c.dv_m_s / dt - f_true).norm();
+        assert!(err < 3e-7 * f_true.norm(), "{err:e}");
+    }
+
     /// A filter 0.5 s into a bend at 10 °/s while speeding up at 0.5 m/s²
     /// from 2 m/s east, its covariance stepped at 0.3 s (0.2 s pending), the
     /// odometer window open since the start.
@@ -1477,17 +1518,17 @@ mod tests {
         let cfg = FilterConfig::default();
         let (dt, dv_n) = (0.2, Vector3::new(0.3, -0.1, 1.96));
         for direction in [Direction::Forward, Direction::Backward] {
-            let lin = Linearization::at(&s, &Vector3::zeros());
+            // The step's F with the interval's specific force (its x-accelerometer
+            // misalignment columns f^b_y, f^b_z non-zero too: the full pattern).
+            let lin = Linearization {
+                f_n_m_s2: dv_n / dt,
+                ..Linearization::at(&s, &Vector3::zeros())
+            };
             let f = dynamics_in::<N>(&lin, &cfg.class, direction);
             let sparse = SparseF::without_tilt_block(&f)
                 .and_then(|f| f.over(dt, &dv_n, direction))
                 .expect("F's pattern fits");
-            let lin_dv = Linearization {
-                f_n_m_s2: dv_n / dt,
-                ..lin
-            };
-            let phi =
-                model::StateMat::identity() + dynamics_in::<N>(&lin_dv, &cfg.class, direction) * dt;
+            let phi = model::StateMat::identity() + f * dt;
             let h = SMatrix::<f64, 3, N>::from_fn(|i, j| ((i * N + j) as f64 * 0.37).sin());
             let dx = StateVec::from_fn(|i, _| (i as f64 * 1.3).cos());
             let scale = (phi.abs().max()) * (h.abs().max() + dx.abs().max());

@@ -10,15 +10,24 @@
 //! - bias states are the residual sensor errors not yet compensated
 //!   (measured = true + bias), rad/s and m/s²;
 //! - k: odometer scale error, ṡ_meas = (1 + k) ṡ; μ = (μ_y, μ_z): the
-//!   odometer axis in the body is (1, μ_z, −μ_y) (small yaw μ_z and pitch μ_y).
+//!   odometer axis in the body is (1, μ_z, −μ_y) (small yaw μ_z and pitch μ_y);
+//! - e_x = (k_x, m_xy, m_xz): the x row of the accelerometer triad's
+//!   diag(scale) + misalignment, f_x,meas = (1 + k_x) f_x + m_xy f_y +
+//!   m_xz f_z + b_x. As the tool rolls, gravity turns in the body's y-z plane and
+//!   m·g becomes an x bias that swings with the roll (±220 µg for the 2.2σ x
+//!   row of seed 13); k_x acts on the slopes and on the accelerations out of
+//!   stalls. The bias states cannot follow either, and an x error is read as
+//!   pitch: one pitch error for both filters, a common height drift
+//!   (BENCHMARKS.md, session 16).
 //!
 //! Continuous error dynamics δẋ = F δx + G w (Groves eqs. 14.63–14.69,
 //! simplified for speeds ≪ orbital: transport-rate coupling terms of order
 //! v/R neglected except in −[ω_in×]φ):
 //! - δṙ = δv
-//! - δv̇ = [f^n×] φ − [(2ω_ie + ω_en)×] δv + (2γ/R) δr_U e_U + C_b^n δb_a
+//! - δv̇ = [f^n×] φ − [(2ω_ie + ω_en)×] δv + (2γ/R) δr_U e_U + C_b^n δb_a +
+//!   C_b^n x̂ (δe_x · f^b), x̂ = (1, 0, 0)
 //! - φ̇ = −[ω_in×] φ − C_b^n δb_g
-//! - δḃ_const = 0, δḃ_gm = −δb_gm / τ + w
+//! - δḃ_const = 0, δḃ_gm = −δb_gm / τ + w, δė_x = w (a slow random walk)
 //!
 //! With the odometer as position (zIII, mission brief) three more states,
 //! [`ODO_POS`]..[`N_DR`], hold δr_odo = r_odo − r_true (ENU m), the error of
@@ -39,7 +48,7 @@ use crate::earth::{
 use crate::ins::NavState;
 
 /// Number of error states.
-pub const N: usize = 24;
+pub const N: usize = 27;
 /// Index of the first component of each block.
 pub const POS: usize = 0;
 pub const VEL: usize = 3;
@@ -50,10 +59,13 @@ pub const BA_CONST: usize = 15;
 pub const BA_GM: usize = 18;
 pub const ODO_SCALE: usize = 21;
 pub const ODO_MIS: usize = 22;
+/// The x accelerometer's scale error and misalignment toward body y and z
+/// (k_x, m_xy, m_xz): the x row of the triad's error matrix.
+pub const BA_X: usize = 24;
 /// Odometric dead-reckoning position error δr_odo (odometer as position only).
-pub const ODO_POS: usize = 24;
+pub const ODO_POS: usize = 27;
 /// Number of error states with the odometer as position (zIII).
-pub const N_DR: usize = 27;
+pub const N_DR: usize = 30;
 
 pub type StateVec = SVector<f64, N>;
 pub type StateMat = SMatrix<f64, N, N>;
@@ -74,9 +86,16 @@ pub struct SensorClass {
     pub gyro_gm_tau_s: f64,
     /// Accelerometer random-constant bias 1σ, m/s².
     pub accel_bias_m_s2: f64,
-    /// Accelerometer Gauss–Markov 1σ, m/s², and its correlation time, s.
-    pub accel_gm_m_s2: f64,
+    /// Accelerometer Gauss–Markov 1σ per body axis, m/s², and its correlation time, s.
+    pub accel_gm_m_s2: Vector3<f64>,
     pub accel_gm_tau_s: f64,
+    /// The x accelerometer's scale factor error 1σ (dimensionless) and
+    /// misalignment 1σ toward body y and z, rad.
+    pub accel_scale: f64,
+    pub accel_misalignment_rad: f64,
+    /// Their random walks, 1/√s and rad/√s.
+    pub accel_scale_rw_per_sqrt_s: f64,
+    pub accel_misalignment_rw_rad_sqrt_s: f64,
     /// Odometer scale factor 1σ (dimensionless) and misalignment 1σ, rad.
     pub odo_scale: f64,
     pub odo_misalignment_rad: f64,
@@ -96,13 +115,28 @@ impl Default for SensorClass {
             gyro_gm_rad_s: 0.01 * deg_h,
             gyro_gm_tau_s: 3600.0,
             accel_bias_m_s2: 100.0 * ug,
-            // The datasheet's 20 µg / 30 min instability, widened to 150 µg / 10 min:
-            // the model has no accelerometer scale-factor or misalignment states,
-            // and with the tool rolling a turn per 2 km, 100-200 ppm of scale and
-            // 20" of misalignment act on gravity as a bias of ~150 µg that changes
-            // over minutes. Measured on simulated runs: V80 0.17 -> 0.11 m.
-            accel_gm_m_s2: 150.0 * ug,
+            // y and z: the datasheet's 20 µg / 30 min instability, widened to
+            // 150 µg / 10 min: the model has no scale-factor or misalignment
+            // states for them, and with the tool rolling a turn per 2 km, 100-200
+            // ppm of scale and 20" of misalignment act on gravity as a bias of
+            // ~150 µg that changes over minutes (V80 0.17 -> 0.11 m). x: the
+            // datasheet's 20 µg, its scale and misalignment being states
+            // (`BA_X`). Measured (BENCHMARKS.md, session 16): all-points V80 at
+            // 6000 m 0.134 -> 0.112 m against 150 µg on x.
+            accel_gm_m_s2: Vector3::new(20.0 * ug, 150.0 * ug, 150.0 * ug),
             accel_gm_tau_s: 600.0,
+            // The datasheet's 100 ppm and 20" (the simulator's class).
+            accel_scale: 100e-6,
+            accel_misalignment_rad: (20.0f64 / 3600.0).to_radians(),
+            // 0.03 of those per √s: a random walk that reaches the class σ in
+            // 1100 s. Not the instrument's drift (far smaller) but forgetting:
+            // as random constants the states kept what a fault pulled into them
+            // (the demo's stuck wheel with exclusion off: k_x −5.2e-3, 52σ,
+            // windows flagged up to 0.7 km past it; tests/reliability.rs).
+            // 0.01 still left one; on the 80 benchmark runs 0.03 moves H80 and
+            // V80 by −8 to +5 mm (BENCHMARKS.md, session 17).
+            accel_scale_rw_per_sqrt_s: 0.03 * 100e-6,
+            accel_misalignment_rw_rad_sqrt_s: 0.03 * (20.0f64 / 3600.0).to_radians(),
             odo_scale: 0.003,
             odo_misalignment_rad: 0.5f64.to_radians(),
             // Zero by measurement: a random walk of 1e-4/√s made 1000 m-spacing
@@ -167,6 +201,11 @@ pub fn dynamics<const S: usize>(lin: &Linearization, class: &SensorClass) -> SMa
     f[(VEL + 2, POS + 2)] = 2.0 * lin.gravity_m_s2 / lin.radius_m;
     put(&mut f, VEL, BA_CONST, &lin.c_bn);
     put(&mut f, VEL, BA_GM, &lin.c_bn);
+    // C_b^n x̂ f^bᵀ (module docs), f^b = C_n^b f^n.
+    let f_b = lin.c_bn.transpose() * lin.f_n_m_s2;
+    let x_n = lin.c_bn.column(0);
+    f.fixed_view_mut::<3, 3>(VEL, BA_X)
+        .copy_from(&(x_n * f_b.transpose()));
     put(
         &mut f,
         ATT,
@@ -224,13 +263,16 @@ pub fn process_noise<const S: usize>(class: &SensorClass, dt_s: f64) -> SVector<
         q[VEL + i] = class.accel_noise_m_s2_sqrt_hz.powi(2) * dt_s;
         q[ATT + i] = class.arw_rad_sqrt_s.powi(2) * dt_s;
         q[BG_GM + i] = 2.0 * class.gyro_gm_rad_s.powi(2) / class.gyro_gm_tau_s * dt_s;
-        q[BA_GM + i] = 2.0 * class.accel_gm_m_s2.powi(2) / class.accel_gm_tau_s * dt_s;
+        q[BA_GM + i] = 2.0 * class.accel_gm_m_s2[i].powi(2) / class.accel_gm_tau_s * dt_s;
     }
     // The effective odometer scale and axis wander: a wheel left out changes the
     // mean's scale, wear and debris change a wheel's radius. Random walks.
     q[ODO_SCALE] = class.odo_scale_rw_per_sqrt_s.powi(2) * dt_s;
     q[ODO_MIS] = class.odo_misalignment_rw_rad_sqrt_s.powi(2) * dt_s;
     q[ODO_MIS + 1] = class.odo_misalignment_rw_rad_sqrt_s.powi(2) * dt_s;
+    q[BA_X] = class.accel_scale_rw_per_sqrt_s.powi(2) * dt_s;
+    q[BA_X + 1] = class.accel_misalignment_rw_rad_sqrt_s.powi(2) * dt_s;
+    q[BA_X + 2] = class.accel_misalignment_rw_rad_sqrt_s.powi(2) * dt_s;
     q
 }
 
@@ -250,11 +292,14 @@ pub fn initial_variances(
         p[BG_CONST + i] = class.gyro_bias_rad_s.powi(2);
         p[BG_GM + i] = class.gyro_gm_rad_s.powi(2);
         p[BA_CONST + i] = class.accel_bias_m_s2.powi(2);
-        p[BA_GM + i] = class.accel_gm_m_s2.powi(2);
+        p[BA_GM + i] = class.accel_gm_m_s2[i].powi(2);
     }
     p[ODO_SCALE] = class.odo_scale.powi(2);
     p[ODO_MIS] = class.odo_misalignment_rad.powi(2);
     p[ODO_MIS + 1] = class.odo_misalignment_rad.powi(2);
+    p[BA_X] = class.accel_scale.powi(2);
+    p[BA_X + 1] = class.accel_misalignment_rad.powi(2);
+    p[BA_X + 2] = class.accel_misalignment_rad.powi(2);
     p
 }
 
@@ -432,6 +477,11 @@ mod tests {
         let ba = Vector3::new(5e-4, -3e-4, 4e-4);
         dx0.fixed_rows_mut::<3>(BG_CONST).copy_from(&bg);
         dx0.fixed_rows_mut::<3>(BA_CONST).copy_from(&ba);
+        // The x accelerometer's row (k_x, m_xy, m_xz): with the roll of 0.4
+        // rad, e_x·f^b is an x bias of ~3e-3 m/s², larger than `ba`.
+        let e_x = Vector3::new(3e-4, 2e-4, -1.5e-4);
+        dx0.fixed_rows_mut::<3>(BA_X).copy_from(&e_x);
+        let misaligned = |dv: &Vector3<f64>| Vector3::new(e_x.dot(dv), 0.0, 0.0);
         let c_est0 = (Matrix3::identity() - Vector3::new(2e-4, -1e-4, 5e-4).cross_matrix())
             * att0.to_rotation_matrix().matrix();
         let mut est = Strapdown::new(NavState {
@@ -451,7 +501,7 @@ mod tests {
             truth.forward(&inc);
             est.forward(&ImuIncrement {
                 dtheta_rad: inc.dtheta_rad + bg * inc.dt_s,
-                dv_m_s: inc.dv_m_s + ba * inc.dt_s,
+                dv_m_s: inc.dv_m_s + ba * inc.dt_s + misaligned(&inc.dv_m_s),
                 ..inc
             });
             c_true = truth.state.dcm();
@@ -513,6 +563,8 @@ mod tests {
         let ba = Vector3::new(5e-4, -3e-4, 4e-4);
         dx0.fixed_rows_mut::<3>(BG_CONST).copy_from(&bg);
         dx0.fixed_rows_mut::<3>(BA_CONST).copy_from(&ba);
+        let e_x = Vector3::new(3e-4, 2e-4, -1.5e-4);
+        dx0.fixed_rows_mut::<3>(BA_X).copy_from(&e_x);
         let mut truth = end;
         let mut est = NavState {
             pos: geodetic_at_enu(&end.pos, &Vector3::new(2.0, -1.0, 0.5)),
@@ -532,7 +584,7 @@ mod tests {
             truth = step_backward(&truth, prev.as_ref(), inc);
             let perturb = |i: &ImuIncrement| ImuIncrement {
                 dtheta_rad: i.dtheta_rad + bg * i.dt_s,
-                dv_m_s: i.dv_m_s + ba * i.dt_s,
+                dv_m_s: i.dv_m_s + ba * i.dt_s + Vector3::new(e_x.dot(&i.dv_m_s), 0.0, 0.0),
                 ..*i
             };
             est = step_backward(&est, prev.map(|p| perturb(&p)).as_ref(), &perturb(inc));
@@ -559,7 +611,7 @@ mod tests {
     /// φ0 and a gyro bias, the odometer by a scale error δk and an axis error
     /// δμ (estimated μ̂ = −δμ against a true axis along body x), and started
     /// δr_odo0 off: returns the nonlinear δr_odo at the end and the δr_odo
-    /// rows of Φ(27 states) δx0.
+    /// rows of Φ(30 states) δx0.
     fn dead_reckoning_error(dx0: &SVector<f64, N_DR>) -> (Vector3<f64>, Vector3<f64>) {
         let class = SensorClass::default();
         let pos0 = Geodetic::from_deg(52.0, 48.0, 100.0);
@@ -672,7 +724,7 @@ mod tests {
             let col: Vector3<f64> = h.column(i).into();
             assert!((fd - col).norm() < 1e-5, "state {i}: {fd:?} vs {col:?}");
         }
-        // The first N columns of the 27-state F are the 24-state F.
+        // The first N columns of the 30-state F are the 27-state F.
         let s = NavState {
             t_ns: 0,
             pos: r,
