@@ -18,7 +18,7 @@
 //!   row of seed 13); k_x acts on the slopes and on the accelerations out of
 //!   stalls. The bias states cannot follow either, and an x error is read as
 //!   pitch: one pitch error for both filters, a common height drift
-//!   (BENCHMARKS.md, session 16).
+//!   (BENCHMARKS.md, session 16/17).
 //!
 //! Continuous error dynamics δẋ = F δx + G w (Groves eqs. 14.63–14.69,
 //! simplified for speeds ≪ orbital: transport-rate coupling terms of order
@@ -121,7 +121,7 @@ impl Default for SensorClass {
             // ppm of scale and 20" of misalignment act on gravity as a bias of
             // ~150 µg that changes over minutes (V80 0.17 -> 0.11 m). x: the
             // datasheet's 20 µg, its scale and misalignment being states
-            // (`BA_X`). Measured (BENCHMARKS.md, session 16): all-points V80 at
+            // (`BA_X`). Measured (BENCHMARKS.md, session 16/17): all-points V80 at
             // 6000 m 0.134 -> 0.112 m against 150 µg on x.
             accel_gm_m_s2: Vector3::new(20.0 * ug, 150.0 * ug, 150.0 * ug),
             accel_gm_tau_s: 600.0,
@@ -134,7 +134,7 @@ impl Default for SensorClass {
             // (the demo's stuck wheel with exclusion off: k_x −5.2e-3, 52σ,
             // windows flagged up to 0.7 km past it; tests/reliability.rs).
             // 0.01 still left one; on the 80 benchmark runs 0.03 moves H80 and
-            // V80 by −8 to +5 mm (BENCHMARKS.md, session 17).
+            // V80 by −8 to +5 mm (BENCHMARKS.md, session 16/17).
             accel_scale_rw_per_sqrt_s: 0.03 * 100e-6,
             accel_misalignment_rw_rad_sqrt_s: 0.03 * (20.0f64 / 3600.0).to_radians(),
             odo_scale: 0.003,
