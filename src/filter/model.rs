@@ -108,6 +108,8 @@ impl Default for SensorClass {
     fn default() -> Self {
         let deg_h = std::f64::consts::PI / 180.0 / 3600.0;
         let ug = 9.80665e-6;
+        // The datasheet's 100 ppm and 20" (the simulator's class).
+        let (accel_scale, accel_misalignment_rad) = (100e-6, (20.0f64 / 3600.0).to_radians());
         Self {
             arw_rad_sqrt_s: 0.005 * std::f64::consts::PI / 180.0 / 60.0,
             accel_noise_m_s2_sqrt_hz: 20.0 * ug,
@@ -125,9 +127,8 @@ impl Default for SensorClass {
             // 6000 m 0.134 -> 0.112 m against 150 µg on x.
             accel_gm_m_s2: Vector3::new(20.0 * ug, 150.0 * ug, 150.0 * ug),
             accel_gm_tau_s: 600.0,
-            // The datasheet's 100 ppm and 20" (the simulator's class).
-            accel_scale: 100e-6,
-            accel_misalignment_rad: (20.0f64 / 3600.0).to_radians(),
+            accel_scale,
+            accel_misalignment_rad,
             // 0.03 of those per √s: a random walk that reaches the class σ in
             // 1100 s. Not the instrument's drift (far smaller) but forgetting:
             // as random constants the states kept what a fault pulled into them
@@ -135,8 +136,8 @@ impl Default for SensorClass {
             // windows flagged up to 0.7 km past it; tests/reliability.rs).
             // 0.01 still left one; on the 80 benchmark runs 0.03 moves H80 and
             // V80 by −8 to +5 mm (BENCHMARKS.md, session 16/17).
-            accel_scale_rw_per_sqrt_s: 0.03 * 100e-6,
-            accel_misalignment_rw_rad_sqrt_s: 0.03 * (20.0f64 / 3600.0).to_radians(),
+            accel_scale_rw_per_sqrt_s: 0.03 * accel_scale,
+            accel_misalignment_rw_rad_sqrt_s: 0.03 * accel_misalignment_rad,
             odo_scale: 0.003,
             odo_misalignment_rad: 0.5f64.to_radians(),
             // Zero by measurement: a random walk of 1e-4/√s made 1000 m-spacing
@@ -204,8 +205,7 @@ pub fn dynamics<const S: usize>(lin: &Linearization, class: &SensorClass) -> SMa
     // C_b^n x̂ f^bᵀ (module docs), f^b = C_n^b f^n.
     let f_b = lin.c_bn.transpose() * lin.f_n_m_s2;
     let x_n = lin.c_bn.column(0);
-    f.fixed_view_mut::<3, 3>(VEL, BA_X)
-        .copy_from(&(x_n * f_b.transpose()));
+    put(&mut f, VEL, BA_X, &(x_n * f_b.transpose()));
     put(
         &mut f,
         ATT,
