@@ -30,8 +30,10 @@ fn a_shifted_solution_reports_the_shift() {
     let truth = dir.join("truth.mcap");
     let tmp = tempfile::tempdir().unwrap();
     let shifted = tmp.path().join("shifted.mcap");
-    // 3 m east, 4 m north (5 m horizontal), 1.5 m up, at every epoch.
+    // 3 m east, 4 m north (5 m horizontal), 1.5 m up, at every epoch, with
+    // sigmas 1.5 / 2 / 3 m: normalized squares 4, 4 and 0.25.
     let offset = nalgebra::Vector3::new(3.0, 4.0, 1.5);
+    let sigma = nalgebra::Vector3::new(1.5, 2.0, 3.0);
     // Like a processed file: the run's records (with /marker_pass) plus the solution.
     let mut w = McapWriter::create(&shifted).unwrap();
     pignav::io::copy_all(&dir.join("run.mcap"), &mut w).unwrap();
@@ -45,6 +47,7 @@ fn a_shifted_solution_reports_the_shift() {
         s.latitude_deg = p.lat_rad.to_degrees();
         s.longitude_deg = p.lon_rad.to_degrees();
         s.height_m = p.height_m;
+        s.position_sigma_enu = Some(sigma.into());
         w.write(&ch, s.timestamp_ns, &s).unwrap();
     }
     w.finish().unwrap();
@@ -72,6 +75,24 @@ fn a_shifted_solution_reports_the_shift() {
     }
     // The survey's passed markers define spacing classes for the points between them.
     assert!(v["used_markers"].as_u64().unwrap() >= 1);
+    // Against its sigmas: horizontally 4 + 4 = 8 is beyond the 80 % ellipse's
+    // 3.22 at every point, vertically 0.5σ inside the ±1.28σ interval; the
+    // mean squares are the squares themselves (the same at every point, so
+    // exact to the shift's ~1e-9 m read-back).
+    for share in ["within_80_bound", "within_80_bound_all"] {
+        let b = &v[share];
+        assert_eq!(b["horizontal"].as_f64(), Some(0.0), "{b}");
+        assert_eq!(b["vertical"].as_f64(), Some(1.0), "{b}");
+        let ms: Vec<f64> = b["mean_square_enu"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        for (got, want) in ms.iter().zip([4.0, 4.0, 0.25]) {
+            assert!((got - want).abs() < 1e-6, "{share}: {ms:?}");
+        }
+    }
     let table = ok(&[
         "evaluate",
         shifted.to_str().unwrap(),

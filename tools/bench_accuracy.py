@@ -438,6 +438,10 @@ class SpacingSummary:
     inside_v: list[float] = dataclasses.field(default_factory=list)
     # Points between used markers per seed (weights of the pooled share).
     inside_n: list[float] = dataclasses.field(default_factory=list)
+    # Per seed, mean (error / σ)² east, north, up over those points (1 when
+    # honest), with its weight: the sigmas' scale, apart from the errors' shape.
+    inside_ms: list[list[float]] = dataclasses.field(default_factory=list)
+    inside_ms_n: list[float] = dataclasses.field(default_factory=list)
     used_markers: list[float] = dataclasses.field(default_factory=list)
     # H80 in the middle third of the marker intervals: forward / smoothed.
     mid_gain: list[float] = dataclasses.field(default_factory=list)
@@ -495,6 +499,9 @@ def summarize(spacing_m: float, results: list[CaseResult]) -> SpacingSummary:
             s.inside_h.append(100 * e["within_80_bound"]["horizontal"])
             s.inside_v.append(100 * e["within_80_bound"]["vertical"])
             s.inside_n.append(e["within_80_bound"]["points"])
+            if "mean_square_enu" in e["within_80_bound"]:
+                s.inside_ms.append(e["within_80_bound"]["mean_square_enu"])
+                s.inside_ms_n.append(e["within_80_bound"]["points"])
         s.used_markers.append(e["used_markers"])
         s.all_h80.append(e["horizontal_m"]["p80"])
         s.all_h95.append(e["horizontal_m"]["p95"])
@@ -616,6 +623,9 @@ def class_table(summaries: list[SpacingSummary]) -> str:
                   f"; pooled {pooled(s.inside_h, s.inside_n):.1f} / "
                   f"{pooled(s.inside_v, s.inside_n):.1f} %"
                   if s.inside_h else "n/a (no sigmas)")
+        if s.inside_ms:
+            ms = [pooled([m[k] for m in s.inside_ms], s.inside_ms_n) for k in range(3)]
+            inside += "; pooled mean (e/σ)² E/N/U " + "/".join(f"{m:.2f}" for m in ms)
         rows.append([
             spacing,
             seeds,

@@ -83,6 +83,11 @@ pub struct BoundShare {
     pub horizontal: f64,
     pub vertical: f64,
     pub points: usize,
+    /// Mean of (error / reported σ)² in east, north and up over the same
+    /// points: 1 each for honest Gaussian sigmas. The share inside the 80 %
+    /// bound also depends on the errors' shape (a mix of scales puts more
+    /// than 80 % inside at a mean square of 1); this reads the scale alone.
+    pub mean_square_enu: [f64; 3],
 }
 
 /// The whole evaluation, printed as a table or as one JSON object.
@@ -232,6 +237,8 @@ struct Point {
     vertical_m: f64,
     /// (inside horizontal 80 % ellipse, inside vertical 80 % interval), when sigmas exist.
     inside_80: Option<(bool, bool)>,
+    /// (error / σ)² in east, north, up, when sigmas exist.
+    normalized_sq: Option<[f64; 3]>,
     /// The horizontal 80 % radius of the reported sigmas (`MiddleThird`).
     bound80_h_m: Option<f64>,
 }
@@ -351,11 +358,19 @@ pub fn evaluate(
         });
         let bound80_h_m =
             inside_80.map(|_| (CHI2_2DOF_80 * (sig.x.powi(2) + sig.y.powi(2)) / 2.0).sqrt());
+        let normalized_sq = inside_80.map(|_| {
+            [
+                (d_enu.x / sig.x).powi(2),
+                (d_enu.y / sig.y).powi(2),
+                (d_enu.z / sig.z).powi(2),
+            ]
+        });
         points.push(Point {
             t_ns: t,
             horizontal_m: d_enu.x.hypot(d_enu.y),
             vertical_m: d_enu.z.abs(),
             inside_80,
+            normalized_sq,
             bound80_h_m,
         });
         truth_distance.push(dist);
@@ -382,7 +397,7 @@ pub fn evaluate(
     let mut classes: Vec<(Errors, Errors, Vec<f64>)> =
         vec![Default::default(); SPACING_CLASSES_M.len()];
     let mut between = 0usize;
-    let mut inside_between: Vec<(bool, bool)> = Vec::new();
+    let mut inside_between: Vec<((bool, bool), [f64; 3])> = Vec::new();
     for (i, p) in points.iter().enumerate() {
         let k = pass_distance.partition_point(|&(t, _)| t <= p.t_ns);
         if k == 0 || k == pass_distance.len() {
@@ -393,7 +408,7 @@ pub fn evaluate(
             classes[c].0.0.push(p.horizontal_m);
             classes[c].0.1.push(p.vertical_m);
             between += 1;
-            inside_between.extend(p.inside_80);
+            inside_between.extend(p.inside_80.zip(p.normalized_sq));
             let along = (truth_distance[i] - pass_distance[k - 1].1) / spacing_m;
             if (1.0 / 3.0..=2.0 / 3.0).contains(&along) {
                 classes[c].1.0.push(p.horizontal_m);
@@ -402,14 +417,20 @@ pub fn evaluate(
             }
         }
     }
-    let share = |v: &[(bool, bool)]| {
+    let share = |v: &[((bool, bool), [f64; 3])]| {
+        let n = v.len() as f64;
+        let mean_sq = |k: usize| v.iter().map(|x| x.1[k]).sum::<f64>() / n;
         (!v.is_empty()).then(|| BoundShare {
-            horizontal: v.iter().filter(|x| x.0).count() as f64 / v.len() as f64,
-            vertical: v.iter().filter(|x| x.1).count() as f64 / v.len() as f64,
+            horizontal: v.iter().filter(|x| x.0.0).count() as f64 / n,
+            vertical: v.iter().filter(|x| x.0.1).count() as f64 / n,
             points: v.len(),
+            mean_square_enu: [mean_sq(0), mean_sq(1), mean_sq(2)],
         })
     };
-    let with_sigma: Vec<(bool, bool)> = points.iter().filter_map(|p| p.inside_80).collect();
+    let with_sigma: Vec<((bool, bool), [f64; 3])> = points
+        .iter()
+        .filter_map(|p| p.inside_80.zip(p.normalized_sq))
+        .collect();
     let within_80_bound = share(&inside_between);
     let within_80_bound_all = share(&with_sigma);
     let mut h: Vec<f64> = points.iter().map(|p| p.horizontal_m).collect();
@@ -522,10 +543,13 @@ impl Evaluation {
             (b, Some(a)) => {
                 if let Some(b) = b {
                     s += &format!(
-                        "inside own 80 % bound between used markers: horizontal {:.1} %, vertical {:.1} % (of {} points)\n",
+                        "inside own 80 % bound between used markers: horizontal {:.1} %, vertical {:.1} % (of {} points); mean (error/sigma)^2 E {:.2} N {:.2} U {:.2} (1 when honest)\n",
                         100.0 * b.horizontal,
                         100.0 * b.vertical,
-                        b.points
+                        b.points,
+                        b.mean_square_enu[0],
+                        b.mean_square_enu[1],
+                        b.mean_square_enu[2]
                     );
                 }
                 s += &format!(
