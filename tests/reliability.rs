@@ -905,7 +905,8 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
     assert!(d.abs() < 5.0, "distance off by {d} m");
     assert!(after < 5.0, "{after} m from the clean run after the gap");
     // The heading σ after the gap is honest: the error stays within 3σ at
-    // every point (1.3σ at most today; 2.4σ while F's specific force was
+    // every point (2.45σ at most today, 2.29σ with the non-holonomic σ at
+    // 0.0075 m/s, 3.0σ at 0.0055; 2.4σ while F's specific force was
     // the body sum turned by the step's end attitude and the odometer rows
     // met a covariance up to 0.3 s old, session 13; 3.9σ, and beyond 3σ on
     // half the points, while the linearized odometer rows took a 30° σ down

@@ -132,7 +132,12 @@ pub struct FilterConfig {
     /// 0.015 -> 0.0075 on the 80 benchmark runs took V80 −3 to −22 % at
     /// 500-2000 m and the pooled inside-80 % shares from 5 to 8 of 10 cells
     /// in 70-90 %, the separation's χ² from 2.21 to 2.66 (of 3); on eight
-    /// held-out seeds likewise.
+    /// held-out seeds likewise. Session 18, with the 27 states: 0.0075 ->
+    /// 0.006 took V80 −2 to −7 mm at 1000-6000 m and the vertical
+    /// separation's mean square from 0.65 to 0.71 (H80 within 2 mm); 0.005
+    /// and below bring the heading after a 60 s IMU gap past 3σ and flag a
+    /// window 700 m after an unexcluded stuck wheel, 170 m after the last
+    /// slip (`tests/reliability.rs`).
     pub nhc_sigma_m_s: f64,
     /// Zero-velocity measurement noise while the tool stands still, m/s.
     pub zupt_sigma_m_s: f64,
@@ -170,7 +175,7 @@ impl Default for FilterConfig {
         Self {
             class: SensorClass::default(),
             cov_period_s: 0.3,
-            nhc_sigma_m_s: 0.0075,
+            nhc_sigma_m_s: 0.006,
             zupt_sigma_m_s: 0.002,
             zupt_along_sigma_m_s: Self::creep_sigma(0.003, 0.1),
             gate_chi2_3dof: 16.266,
