@@ -229,16 +229,23 @@ fn crossval_check(solution: &Path, truth: &Path, survey: &Survey) -> Result<Opti
     }))
 }
 
+/// One epoch's error against its reported sigmas.
+#[derive(Clone, Copy, Debug)]
+struct AgainstSigma {
+    /// Inside the horizontal 80 % ellipse, inside the vertical 80 % interval.
+    inside_80: (bool, bool),
+    /// (error / σ)² in east, north, up.
+    normalized_sq: [f64; 3],
+}
+
 /// One evaluated epoch.
 #[derive(Clone, Copy, Debug)]
 struct Point {
     t_ns: u64,
     horizontal_m: f64,
     vertical_m: f64,
-    /// (inside horizontal 80 % ellipse, inside vertical 80 % interval), when sigmas exist.
-    inside_80: Option<(bool, bool)>,
-    /// (error / σ)² in east, north, up, when sigmas exist.
-    normalized_sq: Option<[f64; 3]>,
+    /// Against the reported sigmas, when they exist.
+    against_sigma: Option<AgainstSigma>,
     /// The horizontal 80 % radius of the reported sigmas (`MiddleThird`).
     bound80_h_m: Option<f64>,
 }
@@ -352,25 +359,24 @@ pub fn evaluate(
         let d_enu =
             ecef_to_enu_matrix(&pos) * (geodetic_to_ecef(&geodetic(&s)) - geodetic_to_ecef(&pos));
         let sig = s.position_sigma_enu.unwrap_or_default();
-        let inside_80 = (sig.x > 0.0 && sig.y > 0.0 && sig.z > 0.0).then(|| {
-            let h2 = (d_enu.x / sig.x).powi(2) + (d_enu.y / sig.y).powi(2);
-            (h2 <= CHI2_2DOF_80, d_enu.z.abs() <= Z_80 * sig.z)
-        });
-        let bound80_h_m =
-            inside_80.map(|_| (CHI2_2DOF_80 * (sig.x.powi(2) + sig.y.powi(2)) / 2.0).sqrt());
-        let normalized_sq = inside_80.map(|_| {
-            [
+        let against_sigma = (sig.x > 0.0 && sig.y > 0.0 && sig.z > 0.0).then(|| {
+            let sq = [
                 (d_enu.x / sig.x).powi(2),
                 (d_enu.y / sig.y).powi(2),
                 (d_enu.z / sig.z).powi(2),
-            ]
+            ];
+            AgainstSigma {
+                inside_80: (sq[0] + sq[1] <= CHI2_2DOF_80, d_enu.z.abs() <= Z_80 * sig.z),
+                normalized_sq: sq,
+            }
         });
+        let bound80_h_m =
+            against_sigma.map(|_| (CHI2_2DOF_80 * (sig.x.powi(2) + sig.y.powi(2)) / 2.0).sqrt());
         points.push(Point {
             t_ns: t,
             horizontal_m: d_enu.x.hypot(d_enu.y),
             vertical_m: d_enu.z.abs(),
-            inside_80,
-            normalized_sq,
+            against_sigma,
             bound80_h_m,
         });
         truth_distance.push(dist);
@@ -397,7 +403,7 @@ pub fn evaluate(
     let mut classes: Vec<(Errors, Errors, Vec<f64>)> =
         vec![Default::default(); SPACING_CLASSES_M.len()];
     let mut between = 0usize;
-    let mut inside_between: Vec<((bool, bool), [f64; 3])> = Vec::new();
+    let mut inside_between: Vec<AgainstSigma> = Vec::new();
     for (i, p) in points.iter().enumerate() {
         let k = pass_distance.partition_point(|&(t, _)| t <= p.t_ns);
         if k == 0 || k == pass_distance.len() {
@@ -408,7 +414,7 @@ pub fn evaluate(
             classes[c].0.0.push(p.horizontal_m);
             classes[c].0.1.push(p.vertical_m);
             between += 1;
-            inside_between.extend(p.inside_80.zip(p.normalized_sq));
+            inside_between.extend(p.against_sigma);
             let along = (truth_distance[i] - pass_distance[k - 1].1) / spacing_m;
             if (1.0 / 3.0..=2.0 / 3.0).contains(&along) {
                 classes[c].1.0.push(p.horizontal_m);
@@ -417,20 +423,17 @@ pub fn evaluate(
             }
         }
     }
-    let share = |v: &[((bool, bool), [f64; 3])]| {
+    let share = |v: &[AgainstSigma]| {
         let n = v.len() as f64;
-        let mean_sq = |k: usize| v.iter().map(|x| x.1[k]).sum::<f64>() / n;
+        let mean_sq = |k: usize| v.iter().map(|x| x.normalized_sq[k]).sum::<f64>() / n;
         (!v.is_empty()).then(|| BoundShare {
-            horizontal: v.iter().filter(|x| x.0.0).count() as f64 / n,
-            vertical: v.iter().filter(|x| x.0.1).count() as f64 / n,
+            horizontal: v.iter().filter(|x| x.inside_80.0).count() as f64 / n,
+            vertical: v.iter().filter(|x| x.inside_80.1).count() as f64 / n,
             points: v.len(),
             mean_square_enu: [mean_sq(0), mean_sq(1), mean_sq(2)],
         })
     };
-    let with_sigma: Vec<((bool, bool), [f64; 3])> = points
-        .iter()
-        .filter_map(|p| p.inside_80.zip(p.normalized_sq))
-        .collect();
+    let with_sigma: Vec<AgainstSigma> = points.iter().filter_map(|p| p.against_sigma).collect();
     let within_80_bound = share(&inside_between);
     let within_80_bound_all = share(&with_sigma);
     let mut h: Vec<f64> = points.iter().map(|p| p.horizontal_m).collect();
