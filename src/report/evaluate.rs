@@ -236,6 +236,8 @@ struct AgainstSigma {
     inside_80: (bool, bool),
     /// (error / σ)² in east, north, up.
     normalized_sq: [f64; 3],
+    /// The horizontal 80 % radius of the reported sigmas (`MiddleThird`).
+    bound80_h_m: f64,
 }
 
 /// One evaluated epoch.
@@ -246,8 +248,6 @@ struct Point {
     vertical_m: f64,
     /// Against the reported sigmas, when they exist.
     against_sigma: Option<AgainstSigma>,
-    /// The horizontal 80 % radius of the reported sigmas (`MiddleThird`).
-    bound80_h_m: Option<f64>,
 }
 
 fn geodetic(s: &NavState) -> Geodetic {
@@ -368,16 +368,14 @@ pub fn evaluate(
             AgainstSigma {
                 inside_80: (sq[0] + sq[1] <= CHI2_2DOF_80, d_enu.z.abs() <= Z_80 * sig.z),
                 normalized_sq: sq,
+                bound80_h_m: (CHI2_2DOF_80 * (sig.x.powi(2) + sig.y.powi(2)) / 2.0).sqrt(),
             }
         });
-        let bound80_h_m =
-            against_sigma.map(|_| (CHI2_2DOF_80 * (sig.x.powi(2) + sig.y.powi(2)) / 2.0).sqrt());
         points.push(Point {
             t_ns: t,
             horizontal_m: d_enu.x.hypot(d_enu.y),
             vertical_m: d_enu.z.abs(),
             against_sigma,
-            bound80_h_m,
         });
         truth_distance.push(dist);
     }
@@ -419,7 +417,7 @@ pub fn evaluate(
             if (1.0 / 3.0..=2.0 / 3.0).contains(&along) {
                 classes[c].1.0.push(p.horizontal_m);
                 classes[c].1.1.push(p.vertical_m);
-                classes[c].2.extend(p.bound80_h_m);
+                classes[c].2.extend(p.against_sigma.map(|a| a.bound80_h_m));
             }
         }
     }
