@@ -446,6 +446,22 @@ mod tests {
         }
     }
 
+    /// `i` as a triad with gyro bias `bg`, accelerometer bias `ba` and x
+    /// accelerometer row `e_x` measures it (module docs: measured = true + b,
+    /// f_x + e_x · f).
+    fn with_sensor_errors(
+        i: &ImuIncrement,
+        bg: &Vector3<f64>,
+        ba: &Vector3<f64>,
+        e_x: &Vector3<f64>,
+    ) -> ImuIncrement {
+        ImuIncrement {
+            dtheta_rad: i.dtheta_rad + bg * i.dt_s,
+            dv_m_s: i.dv_m_s + ba * i.dt_s + Vector3::new(e_x.dot(&i.dv_m_s), 0.0, 0.0),
+            ..*i
+        }
+    }
+
     #[test]
     fn linear_model_predicts_the_nonlinear_error_growth() {
         // Propagate a nominal and a perturbed mechanization side by side for
@@ -481,7 +497,6 @@ mod tests {
         // rad, e_x·f^b is an x bias of ~3e-3 m/s², larger than `ba`.
         let e_x = Vector3::new(3e-4, 2e-4, -1.5e-4);
         dx0.fixed_rows_mut::<3>(BA_X).copy_from(&e_x);
-        let misaligned = |dv: &Vector3<f64>| Vector3::new(e_x.dot(dv), 0.0, 0.0);
         let c_est0 = (Matrix3::identity() - Vector3::new(2e-4, -1e-4, 5e-4).cross_matrix())
             * att0.to_rotation_matrix().matrix();
         let mut est = Strapdown::new(NavState {
@@ -499,11 +514,7 @@ mod tests {
             let lin = Linearization::at(&s, &(inc.dv_m_s / inc.dt_s));
             phi_total = transition(&dynamics::<N>(&lin, &class), inc.dt_s) * phi_total;
             truth.forward(&inc);
-            est.forward(&ImuIncrement {
-                dtheta_rad: inc.dtheta_rad + bg * inc.dt_s,
-                dv_m_s: inc.dv_m_s + ba * inc.dt_s + misaligned(&inc.dv_m_s),
-                ..inc
-            });
+            est.forward(&with_sensor_errors(&inc, &bg, &ba, &e_x));
             c_true = truth.state.dcm();
         }
         let predicted = phi_total * dx0;
@@ -582,11 +593,7 @@ mod tests {
             let lin = Linearization::at(&s, &(inc.dv_m_s / inc.dt_s));
             phi_total = transition(&-dynamics::<N>(&lin, &class), inc.dt_s) * phi_total;
             truth = step_backward(&truth, prev.as_ref(), inc);
-            let perturb = |i: &ImuIncrement| ImuIncrement {
-                dtheta_rad: i.dtheta_rad + bg * i.dt_s,
-                dv_m_s: i.dv_m_s + ba * i.dt_s + Vector3::new(e_x.dot(&i.dv_m_s), 0.0, 0.0),
-                ..*i
-            };
+            let perturb = |i: &ImuIncrement| with_sensor_errors(i, &bg, &ba, &e_x);
             est = step_backward(&est, prev.map(|p| perturb(&p)).as_ref(), &perturb(inc));
         }
         let predicted = phi_total * dx0;
