@@ -209,7 +209,12 @@ fn odometer(
         ekf.update_zero_velocity()?;
         return Ok(());
     }
-    let inn = ekf.update_odometer(step.ds_m, step.sigma_m)?;
+    let noise = pignav::filter::ekf::OdometerNoise {
+        quantization_m: step.quantization_sigma_m,
+        path_m: step.geometry_sigma_m,
+        slip_m: 0.0,
+    };
+    let inn = ekf.update_odometer(step.ds_m, noise)?.map(|u| u.inn);
     if let Ok(r) = std::env::var("ODOTRACE") {
         let v: Vec<f64> = r.split(',').filter_map(|x| x.parse().ok()).collect();
         let t = ekf.state.t_ns as f64 * 1e-9;

@@ -26,8 +26,17 @@ pub const WINDOW_NS: u64 = 100_000_000;
 pub struct OdoStep {
     /// Path length over the window, m (≥ 0).
     pub ds_m: f64,
-    /// 1σ of `ds_m` from quantization and wheel geometry, m.
-    pub sigma_m: f64,
+    /// 1σ of `ds_m` from quantization, m: the difference of the roundings
+    /// at the window's two ends, so over consecutive windows it does not
+    /// accumulate (their sum is off by the last rounding alone).
+    pub quantization_sigma_m: f64,
+    /// 1σ of `ds_m` from wheel-to-wheel geometry, m (independent between
+    /// windows: it accumulates).
+    pub geometry_sigma_m: f64,
+    /// The most path one wheel can lose to a slip in this window and still
+    /// be kept (it counts short by under 1 % of the window plus two ticks),
+    /// over the kept wheels' mean, m: what a slip can move `ds_m` unseen.
+    pub hidden_slip_m: f64,
     /// Two windows in a row without a tick on any wheel: the tool stands still.
     pub still: bool,
     /// Wheels combined in this window (≥ 1).
@@ -71,6 +80,13 @@ pub struct WheelCombiner {
     /// Leave out disagreeing wheels (off only for diagnostics: see what a
     /// stuck wheel does to the solution).
     exclude: bool,
+}
+
+impl OdoStep {
+    /// 1σ of `ds_m` over this window alone (quantization and geometry), m.
+    pub fn sigma_m(&self) -> f64 {
+        self.quantization_sigma_m + self.geometry_sigma_m
+    }
 }
 
 impl WheelCombiner {
@@ -190,12 +206,13 @@ impl WheelCombiner {
         };
         // Quantization: each window's count is off by the difference of two
         // uniform errors of one tick (σ = tick/√6), averaged over the wheels;
-        // plus 0.2 % for wheel-to-wheel geometry in bends.
+        // apart, 0.2 % for wheel-to-wheel geometry in bends.
         let ds_m = ds_ticks * self.meters_per_tick;
-        let sigma_m = self.meters_per_tick / 6f64.sqrt() / n.sqrt() + 0.002 * ds_m;
         Some(OdoStep {
             ds_m,
-            sigma_m,
+            quantization_sigma_m: self.meters_per_tick / 6f64.sqrt() / n.sqrt(),
+            geometry_sigma_m: 0.002 * ds_m,
+            hidden_slip_m: (STRAIGHT_TOLERANCE * reference + 2.0) * self.meters_per_tick / n,
             still: self.still_windows >= 2,
             wheels: used.len().max(1),
         })

@@ -898,14 +898,15 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
     // the path along the held attitude (its uncertainty grown by 0.01 rad per
     // metre of path, at most 0.5 rad), the re-levelling after the gap restores
     // the roll the tool took in it, and the markers after it are accepted:
-    // the solution after the gap is the clean run's within 5 m (0.5 m today;
+    // the solution after the gap is the clean run's within 5 m (0.24 m today;
     // ~100 m while the gap's attitude uncertainty was added call by call and
     // the wheels' updates in the gap "estimated" the held attitude).
     let (d, after, heading_in_sigma) = across_a_60_s_imu_gap(&[]);
     assert!(d.abs() < 5.0, "distance off by {d} m");
     assert!(after < 5.0, "{after} m from the clean run after the gap");
     // The heading σ after the gap is honest: the error stays within 3σ at
-    // every point (2.45σ at most today, 2.29σ with the non-holonomic σ at
+    // every point (2.34σ at most today; 2.45σ with the odometer's along-track
+    // row per 0.1 s window, before session 19; 2.29σ with the non-holonomic σ at
     // 0.0075 m/s, 3.0σ at 0.0055; 2.4σ while F's specific force was
     // the body sum turned by the step's end attitude and the odometer rows
     // met a covariance up to 0.3 s old, session 13; 3.9σ, and beyond 3σ on
@@ -920,7 +921,7 @@ fn odometer_distance_carries_the_along_track_position_across_an_imu_gap() {
 #[test]
 // The same gap with the odometer as position (zIII): the odometric point is
 // carried across it with the held attitude, then the run goes on; the same
-// bounds (0.4 m after the gap today).
+// bounds (0.22 m after the gap today).
 fn odometer_as_position_navigates_across_an_imu_gap() {
     let (d, after, heading_in_sigma) = across_a_60_s_imu_gap(&["--odometer", "position"]);
     assert!(d.abs() < 5.0, "distance off by {d} m");
@@ -1167,8 +1168,13 @@ fn an_odometer_fault_stands_out_in_the_innovations_at_its_chainage() {
 /// by default they are left out and nothing is flagged (tests/smoother.rs);
 /// with `--no-wheel-exclusion` (diagnostics) the mean of the wheels reads a
 /// third short on the stuck stretch, the odometer innovations of both passes
-/// peak there, every flagged window lies at an injected wheel fault, and
-/// `--strict` fails the run (issue 11 Done when).
+/// peak there, every flagged window lies at an injected wheel fault or past
+/// the stuck stretch in its pass's direction of time, and `--strict` fails
+/// the run (issue 11 Done when). Past it the states the stretch pulled stay
+/// wrong (the x accelerometer's scale at −0.005, 50σ, the odometer scale
+/// 0.4 % off: the wheels' speed is applied there, unchecked), and the 1 s
+/// along-track rows read that (NIS ratios 2-40 per 100 m, 0.1-0.2 elsewhere):
+/// the reading of the odometer-fault test above.
 #[test]
 fn a_stuck_wheel_stands_out_in_the_innovations_when_exclusion_is_off() {
     let tmp = tempfile::tempdir().unwrap();
@@ -1214,10 +1220,14 @@ fn a_stuck_wheel_stands_out_in_the_innovations_when_exclusion_is_off() {
             "{pass} peak {worst:?} away from the stuck wheel at {stuck:?} m"
         );
     }
+    let past_stuck = |w: &pignav::msg::InnovationWindow| match w.pass.as_str() {
+        "forward" => w.end_distance_m > stuck.0,
+        _ => w.start_distance_m < stuck.1,
+    };
     for w in &flagged {
         assert!(
-            faults.iter().any(|f| near(w, *f)),
-            "flagged {w:?} away from every wheel fault {faults:?}"
+            faults.iter().any(|f| near(w, *f)) || past_stuck(w),
+            "flagged {w:?} away from every wheel fault {faults:?}, before the stuck stretch"
         );
     }
 }

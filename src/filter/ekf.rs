@@ -16,11 +16,14 @@
 //! and zIII step the covariance to the state time first.
 //!
 //! The odometer corrects the SINS as velocity (zIV, [`Ekf::update_odometer`],
-//! 27 error states) or, with [`FilterConfig::odometer`] = position, as
-//! position (zIII, [`Ekf::update_odometer_position`]): 30 states, the last
-//! three the error of the odometric point the filter dead-reckons beside the
-//! SINS (model.rs). The state dimension is a const generic of the covariance
-//! and of the model, so the velocity mode keeps its 27-state cost.
+//! 27 error states; the non-holonomic rows every 0.1 s window, the
+//! along-track row over 1 s, where the wheels' rounding no longer
+//! random-walks: [`FilterConfig::odo_along_window_s`]) or, with
+//! [`FilterConfig::odometer`] = position, as position (zIII,
+//! [`Ekf::update_odometer_position`]): 30 states, the last three the error
+//! of the odometric point the filter dead-reckons beside the SINS
+//! (model.rs). The state dimension is a const generic of the covariance and
+//! of the model, so the velocity mode keeps its 27-state cost.
 
 use nalgebra::{Matrix3, RowSVector, SMatrix, SVector, UnitQuaternion, Vector3};
 
@@ -102,6 +105,78 @@ pub const ODO_INS_MIN_DISAGREEMENT_M_S: f64 = 0.3;
 /// σ says, and must still take the stop.
 pub const ZUPT_INS_MIN_DISAGREEMENT_M_S: f64 = 0.02;
 
+/// A long along-track window ([`FilterConfig::odo_along_window_s`]) closes
+/// once the tool's axis turned by this much since it opened, rad: its row
+/// takes H at the window's end, whose axis is then within 0.01 rad of the
+/// window's mean (1 % of the cross-track velocity error leaks in).
+pub const ALONG_MAX_TURN_RAD: f64 = 0.02;
+
+/// 1σ noise of one odometer window's path, m (see [`crate::odometer::OdoStep`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OdometerNoise {
+    /// The wheels' quantization: does not accumulate over windows.
+    pub quantization_m: f64,
+    /// Geometry and bends: independent between windows, so it accumulates.
+    pub path_m: f64,
+    /// A wheel slipping (pulling away from a stall): the same over the
+    /// seconds of the slip, so it adds linearly over an along-track window.
+    pub slip_m: f64,
+}
+
+impl OdometerNoise {
+    /// The window alone, m.
+    pub fn window_m(&self) -> f64 {
+        self.quantization_m + self.path_m + self.slip_m
+    }
+}
+
+/// What a zIV update did with its along-track row (row 0).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AlongRow {
+    /// Applied over the along-track window that closed with this odometer
+    /// window: row 0 of the innovation is the window's mean.
+    Applied,
+    /// The along-track window is still open: row 0 holds this odometer
+    /// window's innovation and its noise variance (no H P Hᵀ); only the
+    /// non-holonomic rows were applied.
+    Pending,
+    /// Left out: the wheels disagree with the INS ([`ODO_INS_GATE_SIGMA`]);
+    /// the along-track window restarts.
+    Disagreed,
+}
+
+/// One odometer-as-velocity update (zIV).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OdometerUpdate {
+    /// The three rows (along-track, lateral, vertical body velocity);
+    /// `accepted` is false when the along-track row disagreed.
+    pub inn: Innovation<3>,
+    pub along: AlongRow,
+}
+
+impl OdometerUpdate {
+    /// ν²/S of the along-track row, when it was applied.
+    pub fn along_nis(&self) -> Option<f64> {
+        (self.along == AlongRow::Applied).then(|| self.inn.y.x.powi(2) / self.inn.s_diag.x)
+    }
+}
+
+/// The open along-track window of zIV (see [`FilterConfig::odo_along_window_s`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct AlongWindow {
+    /// ∫ (INS body x-velocity − odometer speed) dt over the window, m,
+    /// brought to the current velocity after each feedback.
+    y_m: f64,
+    t_s: f64,
+    /// Path, scale-corrected, m.
+    ds_m: f64,
+    /// Σ of the windows' accumulating path variances, m², and of their slip σ, m.
+    path_var_m2: f64,
+    slip_m: f64,
+    /// The tool's axis (ENU unit vector) where the window opened.
+    start_axis_n: Option<Vector3<f64>>,
+}
+
 /// Direction of time of one filter pass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Direction {
@@ -159,6 +234,21 @@ pub struct FilterConfig {
     /// Leave out the odometer's along-track speed where it disagrees with the
     /// INS ([`ODO_INS_GATE_SIGMA`]; zIV and zero velocity).
     pub odometer_ins_gate: bool,
+    /// zIV's along-track row spans this long, s (whole odometer windows;
+    /// the non-holonomic rows stay per window). The wheels' quantization is
+    /// the difference of the roundings at a window's ends: white noise of
+    /// that variance per 0.1 s window random-walks the along-track position
+    /// by tick/√18 a window (3 wheels; 3 cm over 500 m at 3 m/s) where the
+    /// truth stays within a tick, and made the prediction between markers
+    /// overstate its along-track growth (BENCHMARKS.md, session 18: the
+    /// forward's along-track mean (e/σ)² 0.65 -> 0.51 over a 500 m
+    /// interval). Over 1 s windows the rounding is 1/10 as large against the
+    /// path and its walk √10 smaller. Session 19, 0.1 -> 1 s on the 80
+    /// benchmark runs: every pooled inside-80 % share in 70-90 % (was 7 of
+    /// 10 cells), the mean (e/σ)² E/N/U nearer 1 at 500-2000 m, the largest
+    /// V95/V80 of a run 2.52 -> 2.19. A window also closes early where the
+    /// axis turned by [`ALONG_MAX_TURN_RAD`]. 0 (or one window): every window.
+    pub odo_along_window_s: f64,
 }
 
 impl FilterConfig {
@@ -182,6 +272,7 @@ impl Default for FilterConfig {
             odometer: OdometerMode::Velocity,
             position_nhc: true,
             odometer_ins_gate: true,
+            odo_along_window_s: 1.0,
         }
     }
 }
@@ -271,6 +362,10 @@ pub struct Ekf {
     /// Odometer-window accumulators: ∫ C^T v dt (body displacement) and time.
     odo_disp_b_m: Vector3<f64>,
     odo_dt_s: f64,
+    /// zIV's open along-track window, and the tool's axis (ENU) at the end
+    /// of the last odometer window (where the next one opens).
+    along: AlongWindow,
+    odo_last_axis_n: Vector3<f64>,
     /// Path length integrated from the odometer, m.
     pub distance_m: f64,
     /// Odometer as position: the odometric point M'' and, over the current
@@ -578,6 +673,8 @@ impl Ekf {
             step_f: None,
             odo_disp_b_m: Vector3::zeros(),
             odo_dt_s: 0.0,
+            along: AlongWindow::default(),
+            odo_last_axis_n: state.att * Vector3::x(),
             distance_m: 0.0,
             odo_point: state.pos,
             odo_axis_n: Vector3::zeros(),
@@ -765,6 +862,7 @@ impl Ekf {
             Direction::Backward => -1.0,
         };
         self.covariance_step()?;
+        self.along = AlongWindow::default();
         let steps = gap_s.ceil().max(1.0) as u64;
         let h = gap_s / steps as f64;
         let v = self.state.vel_enu_m_s;
@@ -891,7 +989,14 @@ impl Ekf {
             // The odometric point is corrected like the SINS (closed loop).
             self.odo_point = corrected(&self.odo_point, &dx.fixed_rows::<3>(ODO_POS).into());
         }
-        s.vel_enu_m_s -= Vector3::from(dx.fixed_rows::<3>(VEL));
+        let dv_n = -Vector3::from(dx.fixed_rows::<3>(VEL));
+        // The open along-track window integrated the velocity before this
+        // correction; as if corrected from its start (the error roughly
+        // constant over ~1 s), so its row sees the error that remains.
+        if self.along.t_s > 0.0 {
+            self.along.y_m += (s.att.inverse() * dv_n).x * self.along.t_s;
+        }
+        s.vel_enu_m_s += dv_n;
         // C_true = (I + [φ×]) C_est: a nav-frame rotation by +φ.
         let phi: Vector3<f64> = dx.fixed_rows::<3>(ATT).into();
         let turn = UnitQuaternion::from_scaled_axis(phi);
@@ -945,13 +1050,16 @@ impl Ekf {
 
     /// Odometer as velocity (zIV) with the non-holonomic constraint, over the
     /// window since the previous odometer update: `ds_m` is the path length
-    /// the odometer measured in it (direction-independent, ≥ 0), with 1σ
-    /// `ds_sigma_m` (quantization and wheel disagreement).
+    /// the odometer measured in it (direction-independent, ≥ 0), with noise
+    /// `noise`. The non-holonomic rows act on every window; the along-track
+    /// row on the mean over the along-track window that closes with this one
+    /// ([`FilterConfig::odo_along_window_s`]), each window checked against
+    /// the INS ([`ODO_INS_GATE_SIGMA`]) on its own.
     pub fn update_odometer(
         &mut self,
         ds_m: f64,
-        ds_sigma_m: f64,
-    ) -> anyhow::Result<Option<Innovation<3>>> {
+        noise: OdometerNoise,
+    ) -> anyhow::Result<Option<OdometerUpdate>> {
         let t = self.odo_dt_s;
         if t <= 0.0 {
             return Ok(None);
@@ -987,22 +1095,88 @@ impl Ekf {
         // against the non-holonomic σ).
         let phi = self.pending_transition()?;
         let h = SparseF::rows_at_step(phi.as_ref(), h_now);
-        let (r_along, r_across) = heading_linearization_variance(speed, self.heading_variance());
+        let var_psi = self.heading_variance();
+        let (r_along, r_across) = heading_linearization_variance(speed, var_psi);
         let r = SVector::<f64, 3>::new(
-            (ds_sigma_m / t).powi(2) + r_along,
+            (noise.window_m() / t).powi(2) + r_along,
             self.cfg.nhc_sigma_m_s.powi(2) + r_across,
             self.cfg.nhc_sigma_m_s.powi(2),
         );
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
+        let axis_n = c.column(0).into_owned();
+        let start_axis_n = std::mem::replace(&mut self.odo_last_axis_n, axis_n);
         if let Some((s_along, _)) =
             self.ins_disagreement(y.x, ODO_INS_MIN_DISAGREEMENT_M_S, r[0], || h)
         {
             // The chainage follows the INS's path over the window instead.
             self.distance_m += sign * (v_ins_b.x.abs() * t - ds_m);
-            return self.nhc_only(&h, &r, &y, s_along, phi.as_ref()).map(Some);
+            self.along = AlongWindow::default();
+            let inn = self.nhc_only(&h, &r, &y, s_along, phi.as_ref())?;
+            return Ok(Some(OdometerUpdate {
+                inn,
+                along: AlongRow::Disagreed,
+            }));
         }
-        self.update_carried(&h, &r, &y, phi.as_ref()).map(Some)
+        let w = &mut self.along;
+        let opened = *w.start_axis_n.get_or_insert(start_axis_n);
+        w.y_m += y.x * t;
+        w.t_s += t;
+        w.ds_m += speed * t;
+        w.path_var_m2 += noise.path_m.powi(2);
+        w.slip_m += noise.slip_m;
+        let turned = opened.dot(&axis_n).clamp(-1.0, 1.0).acos();
+        let open = w.t_s < self.cfg.odo_along_window_s - 1e-6 && turned < ALONG_MAX_TURN_RAD;
+        // Where the INS's along-track speed, or the second-order term of its
+        // heading, is less certain than the wheels measure it over this
+        // window alone (after a gap, a re-levelling, at a departure), a
+        // second's delay lets it drift, and the feedback meanwhile turns the
+        // body axis the window integrated along: the row acts now.
+        let wheels_var = (noise.window_m() / t).powi(2);
+        if open && self.along_prior_variance(&h) + r_along < wheels_var {
+            let h2: SMatrix<f64, 2, N> = h.fixed_rows::<2>(1).into_owned();
+            let r2 = SVector::<f64, 2>::new(r[1], r[2]);
+            let y2 = SVector::<f64, 2>::new(y[1], y[2]);
+            let inn = self.update_carried(&h2, &r2, &y2, phi.as_ref())?;
+            return Ok(Some(OdometerUpdate {
+                inn: Innovation {
+                    y,
+                    s_diag: SVector::<f64, 3>::new(r[0], inn.s_diag[0], inn.s_diag[1]),
+                    nis: inn.nis,
+                    accepted: true,
+                },
+                along: AlongRow::Pending,
+            }));
+        }
+        // The window's mean: its rounding once (the ends' difference), the
+        // accumulating noise of each odometer window in it.
+        let w = std::mem::take(&mut self.along);
+        let mean_speed = w.ds_m / w.t_s;
+        let row0: RowSVector<f64, N> = put_row(
+            &model::odometer_velocity_h(&c, &self.state.vel_enu_m_s, mean_speed),
+            0,
+        );
+        let mut h = h;
+        h.set_row(0, &SparseF::rows_at_step(phi.as_ref(), row0));
+        let mut r = r;
+        r[0] = (noise.quantization_m.powi(2) + w.path_var_m2 + w.slip_m.powi(2)) / w.t_s.powi(2)
+            + heading_linearization_variance(mean_speed, var_psi).0;
+        let mut y = y;
+        y[0] = w.y_m / w.t_s;
+        let inn = self.update_carried(&h, &r, &y, phi.as_ref())?;
+        Ok(Some(OdometerUpdate {
+            inn,
+            along: AlongRow::Applied,
+        }))
+    }
+
+    /// H P Hᵀ of the along-track row (row 0) of the zIV rows `h`.
+    fn along_prior_variance(&self, h: &SMatrix<f64, 3, N>) -> f64 {
+        let row = put_row(h, 0);
+        match &self.p {
+            Covariance::Velocity(p) => p.innovation_variance(&row, 0.0),
+            Covariance::Position(p) => p.innovation_variance(&model::widen(&row), 0.0),
+        }
     }
 
     /// Φ(t, t_k) − I from the last covariance step t_k to the state time t
@@ -1099,15 +1273,18 @@ impl Ekf {
     /// the previous odometer update at the odometer sample time `t_ns`: the
     /// odometric point advances by C_b^n a(μ̂) `ds_m` / (1 + k̂) (the window's
     /// mean axis, ± by the direction of time), then z = r_sins − r_odo (ENU
-    /// m, the SINS taken back to `t_ns` with its velocity). `ds_sigma_m` (1σ
-    /// of the path) and the non-holonomic noise over the window enter δr_odo
-    /// as random walks, along and across the axis. With `position_nhc` the
-    /// non-holonomic rows of zIV are applied in the same update.
+    /// m, the SINS taken back to `t_ns` with its velocity). The path's
+    /// accumulating noise (`noise.path_m`) and the non-holonomic noise over
+    /// the window enter δr_odo as random walks, along and across the axis;
+    /// the quantization does not accumulate in a position, and zIII's own
+    /// noise ([`ODOMETER_POSITION_SIGMA_M`]) holds it 20 times over. With
+    /// `position_nhc` the non-holonomic rows of zIV are applied in the same
+    /// update.
     pub fn update_odometer_position(
         &mut self,
         t_ns: u64,
         ds_m: f64,
-        ds_sigma_m: f64,
+        noise: OdometerNoise,
     ) -> anyhow::Result<Option<OdometerPositionNis>> {
         let t = self.odo_dt_s;
         if t <= 0.0 || !self.position_mode() {
@@ -1146,7 +1323,7 @@ impl Ekf {
         let var_psi = self.heading_variance();
         let (q_along, q_across) = heading_linearization_variance(ds_c, var_psi);
         let q = Vector3::new(
-            ds_sigma_m.powi(2) + q_along,
+            noise.path_m.powi(2) + q_along,
             lateral_m.powi(2) + q_across,
             lateral_m.powi(2),
         );
@@ -1222,6 +1399,8 @@ impl Ekf {
         }
         if self.in_gap() || self.relevel.is_some() || self.relevel_pending_window {
             self.relevel_pending_window = false;
+            self.along = AlongWindow::default();
+            self.odo_last_axis_n = self.state.att * Vector3::x();
             self.odo_disp_b_m = Vector3::zeros();
             self.odo_dt_s = 0.0;
             self.odo_axis_n = Vector3::zeros();
@@ -1252,6 +1431,8 @@ impl Ekf {
             self.cfg.zupt_sigma_m_s.powi(2),
         );
         let ins_path_m = self.odo_disp_b_m.x.abs();
+        self.along = AlongWindow::default();
+        self.odo_last_axis_n = self.state.att * Vector3::x();
         self.odo_speed_m_s = 0.0;
         self.odo_disp_b_m = Vector3::zeros();
         self.odo_dt_s = 0.0;
@@ -1503,6 +1684,66 @@ mod tests {
         }
     }
 
+    /// A velocity correction inside an open along-track window: the window's
+    /// row reads the error left after it, not the one integrated before. The
+    /// INS runs 0.05 m/s fast along a straight east track at 2 m/s, the
+    /// wheels read the true 0.2 m per 0.1 s window, and half way through
+    /// the 1 s window the error is fed back: the row must read ~0 where,
+    /// integrated as it was, it would read 0.025 m/s (the bound, 10 % of
+    /// that, is the vertical drift of the test's plain 9.81 m/s² gravity
+    /// and the rounding of the windows, both well under it).
+    #[test]
+    fn along_track_window_reads_the_error_left_after_a_correction() {
+        let cfg = FilterConfig::default();
+        assert!((cfg.odo_along_window_s - 1.0).abs() < 1e-9);
+        let mut ekf = started(
+            Vector3::new(2.05, 0.0, 0.0),
+            UnitQuaternion::identity(),
+            Direction::Forward,
+            cfg,
+        );
+        // The INS's speed known to 2 mm/s, its tilt to 0.002° and the
+        // odometer scale to 1e-4 (as in steady travel), so the window stays
+        // open (it closes early while the INS's along-track speed is less
+        // certain than one window measures it).
+        let idx = [VEL, VEL + 1, VEL + 2, ATT, ATT + 1, ODO_SCALE];
+        let var = [4e-6, 4e-6, 4e-6, 1e-9, 1e-9, 1e-8];
+        on_cov!(&mut ekf.p, p => p.set_variances(&idx, &var)).unwrap();
+        let noise = OdometerNoise {
+            quantization_m: 0.0007,
+            path_m: 0.0,
+            slip_m: 0.0,
+        };
+        let dt = 0.005;
+        let mut prev: Option<ImuIncrement> = None;
+        let mut last = None;
+        for k in 1..=200u64 {
+            let inc = ImuIncrement {
+                t_ns: 1_000_000_000 + k * 5_000_000,
+                dt_s: dt,
+                dtheta_rad: Vector3::zeros(),
+                dv_m_s: Vector3::new(0.0, 0.0, 9.81) * dt,
+            };
+            ekf.propagate(prev.as_ref(), &inc).unwrap();
+            prev = Some(inc);
+            if k % 20 == 0 {
+                let u = ekf.update_odometer(0.2, noise).unwrap().unwrap();
+                if k < 200 {
+                    assert_eq!(u.along, AlongRow::Pending, "window {}", k / 20);
+                }
+                last = Some(u);
+            }
+            if k == 100 {
+                let mut dx = StateVec::zeros();
+                dx[VEL] = 0.05;
+                ekf.feedback(&dx);
+            }
+        }
+        let u = last.unwrap();
+        assert_eq!(u.along, AlongRow::Applied);
+        assert!(u.inn.y.x.abs() < 0.0025, "{:?}", u.inn.y);
+    }
+
     /// The sparse H Φ and Φ δx equal the dense products with F at a rolled,
     /// pitched, turning state (every C entry non-zero, so F's pattern is
     /// full), its velocity-attitude block [f×] from the interval's Σ C Δv,
@@ -1559,11 +1800,19 @@ mod tests {
             assert!(carried.cov_dt_s > 0.19, "{}", carried.cov_dt_s);
             let mut stepped = carried.clone();
             let mut stale = carried.clone();
-            carried.update_odometer(ds_m, 0.002).unwrap().unwrap();
+            let noise = OdometerNoise {
+                quantization_m: 0.002,
+                path_m: 0.0,
+                slip_m: 0.0,
+            };
+            carried.update_odometer(ds_m, noise).unwrap().unwrap();
             carried.covariance_step().unwrap();
             stepped.covariance_step().unwrap();
             let prior = stepped.nav_covariance();
-            stepped.update_odometer(ds_m, 0.002).unwrap().unwrap();
+            let u = stepped.update_odometer(ds_m, noise).unwrap().unwrap();
+            // In the bend the along-track window closes with this odometer
+            // window (0.087 rad turned): all three rows, as `stale`'s.
+            assert_eq!(u.along, AlongRow::Applied, "{direction:?}");
             // The old update: H at t on the covariance of the last step.
             let t = stale.odo_dt_s;
             let h =

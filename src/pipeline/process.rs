@@ -29,14 +29,16 @@ use crate::align::launch::{LaunchAlignment, LaunchPoint, align_launch};
 use crate::align::trap::TrapBins;
 use crate::earth::attitude::{Euler, euler_from_dcm, quat_from_dcm, quat_from_euler, wrap_pi};
 use crate::earth::{Geodetic, ecef_to_enu_matrix, enu_from, geodetic_at_enu};
-use crate::filter::ekf::{Direction, Ekf, FilterConfig, Gate, Innovation, OdometerMode};
+use crate::filter::ekf::{
+    Direction, Ekf, FilterConfig, Gate, Innovation, OdometerMode, OdometerNoise,
+};
 use crate::filter::model::{SensorClass, backward_initial_variances, initial_variances};
 use crate::ins::{ImuIncrement, NavState};
 use crate::io::spill::{Spill, SpillReader, SpillWriter};
 use crate::io::{IndexedMessages, McapWriter, Order, Summary, WriterOptions, ensure_distinct};
 use crate::markers::{MarkerKind, Survey, SurveyMarker};
 use crate::msg;
-use crate::odometer::{Exclusion, WheelCombiner};
+use crate::odometer::{Exclusion, OdoStep, WheelCombiner};
 use crate::pipeline::input_spill::{InputSpill, InputSpillWriter, ReverseInputs};
 use crate::pipeline::validate::{CheckConfig, Checked, NavCheck, Ticks};
 use crate::progress::Progress;
@@ -816,20 +818,27 @@ fn odometer_bend_sigma(ds_m: f64, turn_rad: f64, window_s: f64, wheels: usize) -
     ds_m * 0.05 * (3.0 / wheels.max(1) as f64) * (rate / 0.3).min(1.0)
 }
 
-/// A single wheel's noise grows with the tool's acceleration: a wheel slips
+/// The odometer's noise grows with the tool's acceleration: a wheel slips
 /// when the tool speeds up hard (issue: slips at the speed excursions after
-/// stalls, 1-2.6 m/s² out of a stall), and with one wheel there is no other
-/// to leave it out against, so the INS's own accelerometers carry the
-/// along-track motion over those seconds: 15 % of the path at 1 m/s² and
-/// above, in proportion below. With two or more wheels the wheel combiner
-/// leaves a slipping one out, and this noise (5 % with three wheels, also
-/// from 0.3 m/s² on only) lost the 6000 m runs 0.02-0.06 m of H80
-/// (BENCHMARKS.md, session 9): none then.
-fn odometer_traction_sigma(ds_m: f64, accel_m_s2: f64, wheels: usize) -> f64 {
-    if wheels > 1 {
-        return 0.0;
+/// stalls, 1-2.6 m/s² out of a stall), the same over the seconds of the
+/// slip; at 1 m/s² and above in full, in proportion below. With one wheel
+/// there is no other to leave it out against, so the INS's own
+/// accelerometers carry the along-track motion over those seconds: 15 % of
+/// the path. With two or more the wheel combiner leaves a slipping one out,
+/// but a slip below its tolerance passes into the mean (`hidden_slip_m`,
+/// e.g. 1.2 % of the path at 1.6 m/s with three wheels): the σ of a uniform
+/// draw up to it. Per 0.1 s window that was lost in the window's own noise;
+/// over a 1 s along-track window the demo's 3.6 % slip on one of three
+/// wheels out of a stall read 7σ (`tests/smoother.rs`). A flat 5 % with
+/// three wheels, from 0.3 m/s² on, lost the 6000 m runs 0.02-0.06 m of H80
+/// (BENCHMARKS.md, session 9).
+fn odometer_slip_sigma(step: &OdoStep, accel_m_s2: f64) -> f64 {
+    let a = accel_m_s2.min(1.0);
+    if step.wheels > 1 {
+        step.hidden_slip_m / 3f64.sqrt() * a
+    } else {
+        step.ds_m * 0.15 * a
     }
-    ds_m * 0.15 * accel_m_s2.min(1.0)
 }
 
 impl Runner {
@@ -1011,17 +1020,18 @@ impl Runner {
                 self.note_odo_ins(t_ns, inn.accepted, inn.y[0].abs());
             }
         } else {
-            let sigma = step
-                .sigma_m
-                .hypot(odometer_bend_sigma(
+            let noise = OdometerNoise {
+                quantization_m: step.quantization_sigma_m,
+                path_m: step.geometry_sigma_m.hypot(odometer_bend_sigma(
                     step.ds_m,
                     turn,
                     ODO_WINDOW_NS as f64 * 1e-9,
                     step.wheels,
-                ))
-                .hypot(odometer_traction_sigma(step.ds_m, accel_m_s2, step.wheels));
+                )),
+                slip_m: odometer_slip_sigma(&step, accel_m_s2),
+            };
             if self.ekf.config().odometer == OdometerMode::Position {
-                if let Some(n) = self.ekf.update_odometer_position(t_ns, step.ds_m, sigma)? {
+                if let Some(n) = self.ekf.update_odometer_position(t_ns, step.ds_m, noise)? {
                     // The wheels' path applied again: a disagreement episode
                     // opened by a zero-velocity update ends here.
                     self.note_odo_ins(t_ns, true, 0.0);
@@ -1033,12 +1043,13 @@ impl Runner {
                             .add(Measurement::NonHolonomic, t, d, nhc, 2);
                     }
                 }
-            } else if let Some(inn) = self.ekf.update_odometer(step.ds_m, sigma)? {
+            } else if let Some(u) = self.ekf.update_odometer(step.ds_m, noise)? {
                 let d = self.ekf.distance_m;
-                if inn.accepted {
+                if let Some(n) = u.along_nis() {
                     self.innovations
-                        .add(Measurement::OdometerVelocity, t, d, nis(&inn, 0), 1);
+                        .add(Measurement::OdometerVelocity, t, d, n, 1);
                 }
+                let inn = u.inn;
                 self.note_odo_ins(t_ns, inn.accepted, inn.y[0].abs());
                 self.innovations.add(
                     Measurement::NonHolonomic,
