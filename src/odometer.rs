@@ -13,7 +13,9 @@
 //!    explains: 1 % of the window plus two ticks of quantization, plus the
 //!    inner-outer path difference in a bend, 2 κ·R with κ the path curvature
 //!    from the gyros and R the wheel's distance from the pipe axis;
-//! 3. returns the mean normalized path of the kept wheels with its 1σ.
+//! 3. returns the mean normalized path of the kept wheels with its 1σ from
+//!    quantization (which does not accumulate) and geometry apart, and the
+//!    most a slip can move it below the tolerance of 2.
 //!
 //! Increments are positive in either direction of time, so the same code
 //! serves the forward and the backward filter.
@@ -80,13 +82,6 @@ pub struct WheelCombiner {
     /// Leave out disagreeing wheels (off only for diagnostics: see what a
     /// stuck wheel does to the solution).
     exclude: bool,
-}
-
-impl OdoStep {
-    /// 1σ of `ds_m` over this window alone (quantization and geometry), m.
-    pub fn sigma_m(&self) -> f64 {
-        self.quantization_sigma_m + self.geometry_sigma_m
-    }
 }
 
 impl WheelCombiner {
@@ -206,7 +201,7 @@ impl WheelCombiner {
         };
         // Quantization: each window's count is off by the difference of two
         // uniform errors of one tick (σ = tick/√6), averaged over the wheels;
-        // apart, 0.2 % for wheel-to-wheel geometry in bends.
+        // and, kept apart, 0.2 % of the path for wheel-to-wheel geometry.
         let ds_m = ds_ticks * self.meters_per_tick;
         Some(OdoStep {
             ds_m,
@@ -303,6 +298,33 @@ mod tests {
         // The mean path is the mean scale times the true path (0.3 m).
         let ds = steps[2000..].iter().map(|s| s.ds_m).sum::<f64>() / 1000.0;
         assert!((ds - 0.3 * mean).abs() < 1e-4, "{ds}");
+    }
+
+    /// A slip below the tolerance is kept, and moves the mean by no more
+    /// than `hidden_slip_m` says: wheel 0 of three loses 2.5 % at 1.6 m/s
+    /// (1.3 ticks a window; with a tick of rounding either way it stays
+    /// under the 1 % + 2 ticks, 2.5 ticks, a kept wheel may count short).
+    /// The mean's path over the slip falls short of the clean run's by the
+    /// slip over three (to the roundings at the two ends, 2 ticks / 3),
+    /// within the sum of `hidden_slip_m`; a 10 % slip is left out instead.
+    #[test]
+    fn a_slip_below_the_tolerance_moves_the_mean_by_at_most_the_hidden_slip() {
+        let scales = [0.0, 0.0, 0.0];
+        let (clean, _, _) = run(&scales, 1.6, 100, |_, _| 1.0, 0.0);
+        let slip = |f: f64| move |k: usize, w: usize| if w == 0 && k > 50 { 1.0 - f } else { 1.0 };
+        let (slipped, ended, _) = run(&scales, 1.6, 100, slip(0.025), 0.0);
+        assert!(ended.is_empty(), "{ended:?}");
+        let path = |s: &[OdoStep]| s[50..].iter().map(|s| s.ds_m).sum::<f64>();
+        let lost = path(&clean) - path(&slipped);
+        let expected = 0.025 / 3.0 * 1.6 * 0.1 * 50.0;
+        assert!(
+            (lost - expected).abs() < 2.0 * TICK / 3.0,
+            "{lost} vs {expected}"
+        );
+        let hidden: f64 = slipped[50..].iter().map(|s| s.hidden_slip_m).sum();
+        assert!(lost < hidden, "{lost} vs {hidden}");
+        let (_, ended, _) = run(&scales, 1.6, 100, slip(0.10), 0.0);
+        assert_eq!(ended.len(), 1, "{ended:?}");
     }
 
     #[test]

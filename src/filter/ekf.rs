@@ -1274,12 +1274,12 @@ impl Ekf {
     /// odometric point advances by C_b^n a(μ̂) `ds_m` / (1 + k̂) (the window's
     /// mean axis, ± by the direction of time), then z = r_sins − r_odo (ENU
     /// m, the SINS taken back to `t_ns` with its velocity). The path's
-    /// accumulating noise (`noise.path_m`) and the non-holonomic noise over
-    /// the window enter δr_odo as random walks, along and across the axis;
-    /// the quantization does not accumulate in a position, and zIII's own
-    /// noise ([`ODOMETER_POSITION_SIGMA_M`]) holds it 20 times over. With
-    /// `position_nhc` the non-holonomic rows of zIV are applied in the same
-    /// update.
+    /// accumulating noise (`noise.path_m`, `noise.slip_m`) and the
+    /// non-holonomic noise over the window enter δr_odo as random walks,
+    /// along and across the axis; the quantization does not accumulate in a
+    /// position, and zIII's own noise ([`ODOMETER_POSITION_SIGMA_M`]) holds
+    /// it 20 times over. With `position_nhc` the non-holonomic rows of zIV
+    /// are applied in the same update.
     pub fn update_odometer_position(
         &mut self,
         t_ns: u64,
@@ -1323,7 +1323,7 @@ impl Ekf {
         let var_psi = self.heading_variance();
         let (q_along, q_across) = heading_linearization_variance(ds_c, var_psi);
         let q = Vector3::new(
-            noise.path_m.powi(2) + q_along,
+            noise.path_m.powi(2) + noise.slip_m.powi(2) + q_along,
             lateral_m.powi(2) + q_across,
             lateral_m.powi(2),
         );
