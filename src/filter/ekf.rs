@@ -245,9 +245,13 @@ pub struct FilterConfig {
     /// interval). Over 1 s windows the rounding is 1/10 as large against the
     /// path and its walk √10 smaller. Session 19, 0.1 -> 1 s on the 80
     /// benchmark runs: every pooled inside-80 % share in 70-90 % (was 7 of
-    /// 10 cells), the mean (e/σ)² E/N/U nearer 1 at 500-2000 m, the largest
-    /// V95/V80 of a run 2.52 -> 2.19. A window also closes early where the
-    /// axis turned by [`ALONG_MAX_TURN_RAD`]. 0 (or one window): every window.
+    /// 10 cells), the horizontal mean (e/σ)² nearer 1 at 500-2000 m (e.g.
+    /// 1000 m 0.80/0.90 -> 0.93/1.00), H80 −2 to −8 mm; 2 s was within the
+    /// seeds' spread of 1 s. The 60 km runs at 6000 m, two of three already
+    /// overconfident, more so (inside-80 % H 75 -> 66 %). A window closes
+    /// early where the axis turned by [`ALONG_MAX_TURN_RAD`], or where the
+    /// INS is less certain than one window (see `update_odometer`). 0 (or
+    /// one window): every window.
     pub odo_along_window_s: f64,
 }
 
