@@ -1101,8 +1101,10 @@ impl Ekf {
         let h = SparseF::rows_at_step(phi.as_ref(), h_now);
         let var_psi = self.heading_variance();
         let (r_along, r_across) = heading_linearization_variance(speed, var_psi);
+        // The wheels' noise over this odometer window alone, (m/s)².
+        let wheels_var = (noise.window_m() / t).powi(2);
         let r = SVector::<f64, 3>::new(
-            (noise.window_m() / t).powi(2) + r_along,
+            wheels_var + r_along,
             self.cfg.nhc_sigma_m_s.powi(2) + r_across,
             self.cfg.nhc_sigma_m_s.powi(2),
         );
@@ -1116,7 +1118,7 @@ impl Ekf {
             // The chainage follows the INS's path over the window instead.
             self.distance_m += sign * (v_ins_b.x.abs() * t - ds_m);
             self.along = AlongWindow::default();
-            let inn = self.nhc_only(&h, &r, &y, s_along, phi.as_ref())?;
+            let inn = self.nhc_only(&h, &r, &y, (s_along, true), phi.as_ref())?;
             return Ok(Some(OdometerUpdate {
                 inn,
                 along: AlongRow::Disagreed,
@@ -1136,19 +1138,10 @@ impl Ekf {
         // window alone (after a gap, a re-levelling, at a departure), a
         // second's delay lets it drift, and the feedback meanwhile turns the
         // body axis the window integrated along: the row acts now.
-        let wheels_var = (noise.window_m() / t).powi(2);
         if open && self.along_prior_variance(&h) + r_along < wheels_var {
-            let h2: SMatrix<f64, 2, N> = h.fixed_rows::<2>(1).into_owned();
-            let r2 = SVector::<f64, 2>::new(r[1], r[2]);
-            let y2 = SVector::<f64, 2>::new(y[1], y[2]);
-            let inn = self.update_carried(&h2, &r2, &y2, phi.as_ref())?;
+            let inn = self.nhc_only(&h, &r, &y, (r[0], false), phi.as_ref())?;
             return Ok(Some(OdometerUpdate {
-                inn: Innovation {
-                    y,
-                    s_diag: SVector::<f64, 3>::new(r[0], inn.s_diag[0], inn.s_diag[1]),
-                    nis: inn.nis,
-                    accepted: true,
-                },
+                inn,
                 along: AlongRow::Pending,
             }));
         }
@@ -1240,25 +1233,24 @@ impl Ekf {
             return None;
         }
         let h = h();
-        let row = put_row(&h, 0);
-        let s = match &self.p {
-            Covariance::Velocity(p) => p.innovation_variance(&row, r0),
-            Covariance::Position(p) => p.innovation_variance(&model::widen(&row), r0),
-        };
+        let s = self.along_prior_variance(&h) + r0;
         (y_m_s * y_m_s > ODO_INS_GATE_SIGMA.powi(2) * s).then_some((s, h))
     }
 
-    /// The odometer-velocity update without its along-track row (the wheels
-    /// disagree with the INS, see [`ODO_INS_GATE_SIGMA`]): the non-holonomic
-    /// rows 1 and 2 of (`h`, `r`, `y`) alone. The innovation returned has
-    /// all three rows, the along-track one with its variance `s_along`, and
-    /// `accepted` false (its along-track row was not applied).
+    /// The odometer-velocity update without its along-track row: the
+    /// non-holonomic rows 1 and 2 of (`h`, `r`, `y`) alone. The innovation
+    /// returned has all three rows, the along-track one with `s_along` as
+    /// its variance. With `disagreed` the wheels disagree with the INS (see
+    /// [`ODO_INS_GATE_SIGMA`]): `s_along` is the row's S, its NIS counts and
+    /// `accepted` is false; otherwise the along-track window is still open
+    /// ([`AlongRow::Pending`]): `s_along` is the row's noise variance, and
+    /// `accepted` true.
     fn nhc_only(
         &mut self,
         h: &SMatrix<f64, 3, N>,
         r: &SVector<f64, 3>,
         y: &SVector<f64, 3>,
-        s_along: f64,
+        (s_along, disagreed): (f64, bool),
         phi: Option<&SparseF>,
     ) -> anyhow::Result<Innovation<3>> {
         let h2: SMatrix<f64, 2, N> = h.fixed_rows::<2>(1).into_owned();
@@ -1268,8 +1260,12 @@ impl Ekf {
         Ok(Innovation {
             y: *y,
             s_diag: SVector::<f64, 3>::new(s_along, inn.s_diag[0], inn.s_diag[1]),
-            nis: y.x * y.x / s_along + inn.nis,
-            accepted: false,
+            nis: if disagreed {
+                y.x * y.x / s_along + inn.nis
+            } else {
+                inn.nis
+            },
+            accepted: !disagreed,
         })
     }
 
@@ -1471,7 +1467,7 @@ impl Ekf {
             let rb = SVector::<f64, 3>::new(r[0], nhc, nhc);
             let yb = SVector::<f64, 3>::new(v_b.x, yb.y, yb.z);
             return self
-                .nhc_only(&hv, &rb, &yb, s_along, phi.as_ref())
+                .nhc_only(&hv, &rb, &yb, (s_along, true), phi.as_ref())
                 .map(Some);
         }
         let h = at_step(model::odometer_velocity_h(&c, &y, 0.0));
